@@ -1,0 +1,125 @@
+"""Embree ray queries (embreex) in large batches from a thread pool.
+
+embreex has no ray tmin (tnear is fixed at 0), so every secondary ray's origin must be moved
+off the surface first: `offset_origins` pushes it along the geometric normal by an amount that
+scales with the scene's size and the point's magnitude (float32 spacing), which keeps the
+self-hit rate negligible at any scale (see tests/test_accel.py).
+"""
+
+from __future__ import annotations
+
+import os
+from concurrent.futures import ThreadPoolExecutor
+
+import numpy as np
+from embreex import mesh_construction, rtcore_scene
+
+CHUNK = 1 << 16  # rays per embreex call; large enough to amortise the call, small enough to balance
+
+
+def default_threads() -> int:
+    return max(1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1)
+
+
+class Accel:
+    """An Embree BVH over triangles.
+
+    positions: (V, 3) float  world positions
+    triangles: (T, 3) int    indices
+    threads:   worker threads for queries (embreex releases the GIL inside ``run``)
+    """
+
+    def __init__(self, positions: np.ndarray, triangles: np.ndarray, threads: int | None = None):
+        tri_pos = np.ascontiguousarray(np.asarray(positions, np.float32)[np.asarray(triangles)])
+        self.scene = rtcore_scene.EmbreeScene()
+        self._mesh = mesh_construction.TriangleMesh(self.scene, tri_pos)
+        self.num_triangles = int(tri_pos.shape[0])
+        p = np.asarray(positions, np.float64)
+        self.extent = float(np.ptp(p, axis=0).max()) if len(p) else 1.0
+        self.center = p.mean(axis=0) if len(p) else np.zeros(3)
+        e1 = tri_pos[:, 1].astype(np.float64) - tri_pos[:, 0]
+        e2 = tri_pos[:, 2].astype(np.float64) - tri_pos[:, 0]
+        n = np.cross(e1, e2)
+        ln = np.linalg.norm(n, axis=1, keepdims=True)
+        self.geo_normals = (n / np.where(ln > 0, ln, 1.0)).astype(np.float32)  # (T,3)
+        self.threads = threads or default_threads()
+        self._pool = ThreadPoolExecutor(self.threads) if self.threads > 1 else None
+        self.rays_traced = 0
+
+    # ------------------------------------------------------------------ queries
+
+    def _batched(self, fn, n: int):
+        starts = list(range(0, n, CHUNK))
+        if self._pool is None or len(starts) == 1:
+            for s in starts:
+                fn(s, min(s + CHUNK, n))
+        else:
+            list(self._pool.map(lambda s: fn(s, min(s + CHUNK, n)), starts))
+
+    def intersect(self, origins: np.ndarray, directions: np.ndarray, tmax: np.ndarray | None = None):
+        """Closest hits.
+
+        origins, directions: (N, 3) float32 (directions need not be unit; t is in their units)
+        tmax: optional (N,) float32 upper bound on t
+        Returns (tri (N,) int32 with -1 for a miss, t (N,) float32, u (N,), v (N,) float32),
+        where the hit point is (1-u-v) p0 + u p1 + v p2 of triangle ``tri``.
+        """
+        o = np.ascontiguousarray(origins, np.float32)
+        d = np.ascontiguousarray(directions, np.float32)
+        n = len(o)
+        tri = np.full(n, -1, np.int32)
+        t = np.full(n, np.inf, np.float32)
+        u = np.zeros(n, np.float32)
+        v = np.zeros(n, np.float32)
+        dist = None if tmax is None else np.ascontiguousarray(tmax, np.float32)
+
+        def run(a, b):
+            r = self.scene.run(o[a:b], d[a:b], dists=None if dist is None else dist[a:b].copy(),
+                               output=1)
+            hit = r["geomID"] >= 0
+            tri[a:b] = np.where(hit, r["primID"], -1)
+            t[a:b] = np.where(hit, r["tfar"], np.inf)
+            u[a:b] = r["u"]
+            v[a:b] = r["v"]
+
+        self._batched(run, n)
+        self.rays_traced += n
+        return tri, t, u, v
+
+    def occluded(self, origins: np.ndarray, directions: np.ndarray, tmax: np.ndarray) -> np.ndarray:
+        """Shadow rays: (N,) bool, True where something lies on the segment t in (0, tmax)."""
+        o = np.ascontiguousarray(origins, np.float32)
+        d = np.ascontiguousarray(directions, np.float32)
+        dist = np.ascontiguousarray(np.broadcast_to(np.asarray(tmax, np.float32), (len(o),)))
+        n = len(o)
+        out = np.zeros(n, bool)
+
+        def run(a, b):
+            out[a:b] = self.scene.run(o[a:b], d[a:b], dists=dist[a:b].copy(), query="OCCLUDED") >= 0
+
+        self._batched(run, n)
+        self.rays_traced += n
+        return out
+
+    # ------------------------------------------------------------------ offsets
+
+    def epsilon(self, points: np.ndarray) -> np.ndarray:
+        """(N,) float32 safe offset distance at each point: grows with the scene's extent and
+        with |p| (float32 has ~7 digits, so a point at 1000 m needs a larger push)."""
+        mag = np.abs(np.asarray(points, np.float32)).max(axis=-1)
+        return (1e-5 * self.extent + 4e-6 * mag + 1e-7).astype(np.float32)
+
+    def offset_origins(self, points: np.ndarray, geo_normals: np.ndarray, directions: np.ndarray):
+        """Move points off their surface to the side that ``directions`` leave towards.
+
+        points, geo_normals, directions: (N, 3). Returns (N, 3) float32.
+        """
+        side = np.sign(np.einsum("ij,ij->i", geo_normals, directions))
+        side = np.where(side == 0, 1.0, side)
+        eps = self.epsilon(points)
+        return (points + geo_normals * (side * eps)[:, None]).astype(np.float32)
+
+    def close(self):
+        if self._pool is not None:
+            self._pool.shutdown(wait=False)
+            self._pool = None

@@ -1,0 +1,134 @@
+"""Output files: EXR (OpenEXR), PNG previews, the manifest; every write atomic.
+
+Images are (H, W, 3) float32 arrays whose row 0 is the top of the picture (v = 1), which is
+the order EXR and PNG store scanlines and the way Blender writes images.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import shutil
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from .errors import InputError, OutputError
+
+
+@contextlib.contextmanager
+def atomic_path(path: str | Path):
+    """Yield a temporary file name beside ``path``; rename it over ``path`` on success only."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    os.close(fd)
+    try:
+        yield Path(tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise
+
+
+@contextlib.contextmanager
+def staged_directory(target: str | Path):
+    """Yield a fresh temporary folder beside ``target``; when the block succeeds it replaces
+    ``target`` whole. On any failure (or Ctrl-C) ``target`` is left exactly as it was."""
+    target = Path(target)
+    if target.exists() and not target.is_dir():
+        raise OutputError("the output path exists and is not a folder", subject=f'path "{target}"',
+                          fix="choose another --out or remove the file", code="E-OUT-NOT-DIR")
+    try:
+        target.parent.mkdir(parents=True, exist_ok=True)
+        stage = Path(tempfile.mkdtemp(prefix=f".{target.name}.", suffix=".staging", dir=target.parent))
+    except OSError as e:
+        raise OutputError(f"cannot create the output folder ({e.strerror})", subject=f'path "{target}"',
+                          fix="choose a writable --out", code="E-OUT-NOT-WRITABLE") from None
+    try:
+        yield stage
+        old = None
+        if target.exists():
+            old = target.with_name(f".{target.name}.old-{os.getpid()}")
+            os.replace(target, old)
+        os.replace(stage, target)
+        if old is not None:
+            shutil.rmtree(old, ignore_errors=True)
+    except BaseException:
+        shutil.rmtree(stage, ignore_errors=True)
+        raise
+
+
+def write_exr(path: str | Path, image: np.ndarray) -> None:
+    """Write (H, W, 3) float32 linear RGB as a half-free float EXR (ZIP compression)."""
+    import OpenEXR
+
+    img = np.ascontiguousarray(image, np.float32)
+    if img.ndim != 3 or img.shape[2] != 3:
+        raise ValueError(f"expected (H, W, 3), got {img.shape}")
+    header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
+    channels = {"RGB": img}
+    with atomic_path(path) as tmp:
+        with OpenEXR.File(header, channels) as f:
+            f.write(str(tmp))
+
+
+def read_exr(path: str | Path) -> np.ndarray:
+    """Read an RGB EXR as (H, W, 3) float32 (row 0 = top)."""
+    import OpenEXR
+
+    try:
+        with OpenEXR.File(str(path)) as f:
+            ch = f.channels()
+            if "RGB" in ch:
+                return np.asarray(ch["RGB"].pixels, np.float32)
+            if "RGBA" in ch:
+                return np.asarray(ch["RGBA"].pixels, np.float32)[..., :3]
+            return np.stack([np.asarray(ch[c].pixels, np.float32) for c in "RGB"], axis=-1)
+    except Exception as e:  # OpenEXR raises bare exceptions for bad files
+        raise InputError(f"cannot read EXR ({e})", subject=f'file "{path}"',
+                         fix="re-bake or replace the file", code="E-BAD-EXR") from None
+
+
+def srgb_encode(linear: np.ndarray) -> np.ndarray:
+    """Linear -> sRGB transfer (IEC 61966-2-1), clipped to [0, 1]."""
+    x = np.clip(linear, 0.0, 1.0)
+    return np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1 / 2.4) - 0.055)
+
+
+def preview(image: np.ndarray, exposure: float | None = None) -> np.ndarray:
+    """(H, W, 3) uint8 preview: exposure to put the 99th percentile of lit texels near 0.8,
+    Reinhard-style shoulder, sRGB encoding."""
+    img = np.asarray(image, np.float32)
+    lum = img @ np.array([0.2126, 0.7152, 0.0722], np.float32)
+    if exposure is None:
+        lit = lum[lum > 0]
+        ref = float(np.percentile(lit, 99)) if lit.size else 1.0
+        exposure = 0.8 / ref if ref > 0 else 1.0
+    x = img * exposure
+    x = x / (1.0 + x / 4.0) * 1.25  # gentle shoulder, 1 stays ~1
+    return (srgb_encode(x) * 255.0 + 0.5).astype(np.uint8)
+
+
+def write_png(path: str | Path, rgb8: np.ndarray) -> None:
+    from PIL import Image
+
+    with atomic_path(path) as tmp:
+        Image.fromarray(np.ascontiguousarray(rgb8), "RGB").save(tmp, format="PNG")
+
+
+def write_json(path: str | Path, data: dict) -> None:
+    with atomic_path(path) as tmp:
+        tmp.write_text(json.dumps(data, indent=2, sort_keys=False) + "\n")
+
+
+def read_json(path: str | Path) -> dict:
+    try:
+        return json.loads(Path(path).read_text())
+    except FileNotFoundError:
+        raise InputError("file not found", subject=f'file "{path}"', code="E-NO-FILE") from None
+    except (ValueError, UnicodeDecodeError) as e:
+        raise InputError(f"not valid JSON ({e})", subject=f'file "{path}"', code="E-BAD-JSON") from None
