@@ -99,6 +99,12 @@ def srgb_encode(linear: np.ndarray) -> np.ndarray:
     return np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1 / 2.4) - 0.055)
 
 
+def srgb_decode(encoded: np.ndarray) -> np.ndarray:
+    """sRGB-encoded [0, 1] -> linear."""
+    x = np.asarray(encoded, np.float64)
+    return np.where(x <= 0.04045, x / 12.92, ((x + 0.055) / 1.055) ** 2.4)
+
+
 def preview(image: np.ndarray, exposure: float | None = None) -> np.ndarray:
     """(H, W, 3) uint8 preview: exposure to put the 99th percentile of lit texels near 0.8,
     Reinhard-style shoulder, sRGB encoding."""

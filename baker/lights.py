@@ -1,0 +1,272 @@
+"""Emitters and next-event estimation: Blender's lights with Cycles' conventions, emissive
+triangles, and light selection by power.
+
+Radiance conventions (Cycles 4.5, see CYCLES_FACTS.md and tests/test_lights.py):
+
+- point / spot, power P, radius r: radiance L = P / (4 pi^2 r^2). With soft falloff (Blender's
+  default) the light is a Lambertian disk of radius r facing the shading point, so irradiance on
+  its axis is P / (4 pi (d^2 + r^2)); without it, a sphere (same L). r = 0: intensity P / (4 pi).
+- spot: the point light times smoothstep((cos a - cos(size/2)) / ((1 - cos(size/2)) * blend)).
+- sun, strength S W/m^2, angular diameter 2a: a cone of radiance S / (pi sin^2 a), irradiance S
+  at normal incidence; a = 0 is a delta direction.
+- area, power P, area A: one-sided Lambertian, L = P / (pi A), emitting along local -Z.
+- emissive triangles: two-sided, radiance = material emission (colour x strength).
+
+Every estimate returned is ``L / pdf`` in solid angle including the selection probability, so
+the texel estimate (incident diffuse lighting, outgoing = albedo x texel) is
+``weight * max(0, n . wi) / pi`` when the shadow ray is clear.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .sampling import (orthonormal_basis, sample_concentric_disk, sample_discrete, sample_triangle,
+                       sample_uniform_cone)
+from .scene import Scene
+
+POINT, SPOT, SUN, AREA, TRIANGLE = range(5)
+KIND_OF = {"POINT": POINT, "SPOT": SPOT, "SUN": SUN, "AREA": AREA}
+LUMA = np.array([0.2126, 0.7152, 0.0722])
+
+
+def smoothstep(x: np.ndarray) -> np.ndarray:
+    x = np.clip(x, 0.0, 1.0)
+    return x * x * (3.0 - 2.0 * x)
+
+
+@dataclass
+class LightSample:
+    """wi (N,3) unit direction to the light; dist (N,) distance (inf for suns); weight (N,3)
+    L / pdf (0 where the sample is invalid, e.g. behind a one-sided light)."""
+
+    wi: np.ndarray
+    dist: np.ndarray
+    weight: np.ndarray
+
+
+class LightSampler:
+    """All emitters of a scene as one discrete distribution (by power, or uniform).
+
+    Entries: the scene's lights, then every emissive triangle. Per-entry parameters are stored
+    as arrays so one call samples a whole batch of shading points.
+    """
+
+    def __init__(self, scene: Scene, strategy: str = "power"):
+        if strategy not in ("power", "uniform"):
+            raise ValueError(f"unknown light selection {strategy!r}")
+        lights = scene.lights
+        ext = np.ptp(scene.positions.astype(np.float64), axis=0) if scene.num_triangles else np.ones(3)
+        scene_radius = 0.5 * float(np.linalg.norm(ext)) + 1e-6
+        kind, power, rad, pos, axis, ex, ey = [], [], [], [], [], [], []
+        radius, cos_half, smooth_inv, sx, sy, disk, soft, area = [], [], [], [], [], [], [], []
+        self.names: list[str] = []
+        for l in lights:
+            m = np.array(l.matrix, np.float64)
+            k = KIND_OF[l.type]
+            col = np.array(l.color, np.float64) * l.power
+            x_axis = m[:3, 0] / max(np.linalg.norm(m[:3, 0]), 1e-30)
+            y_axis = m[:3, 1] / max(np.linalg.norm(m[:3, 1]), 1e-30)
+            d = -m[:3, 2] / max(np.linalg.norm(m[:3, 2]), 1e-30)
+            r = max(float(l.radius), 0.0)
+            L = col / (4 * np.pi)  # point intensity, per r=0
+            a = 0.0
+            ch, smi, s_x, s_y, dsk = 1.0, 0.0, 0.0, 0.0, False
+            if k in (POINT, SPOT):
+                if r > 0:
+                    L = col / (4 * np.pi ** 2 * r ** 2)
+                p_est = float(col @ LUMA)
+                if k == SPOT:
+                    ch = float(np.cos(l.spot_size / 2))
+                    blend = float(l.spot_blend)
+                    smi = 1.0 / ((1.0 - ch) * blend) if blend > 0 and ch < 1 else np.inf
+            elif k == SUN:
+                half = 0.5 * float(l.angle)
+                ch = float(np.cos(half))
+                L = col / (np.pi * np.sin(half) ** 2) if half > 0 else col  # delta: irradiance S
+                p_est = float(col @ LUMA) * np.pi * scene_radius ** 2
+            else:  # AREA
+                s_x = float(l.size)
+                s_y = float(l.size if l.shape in ("SQUARE", "DISK") else l.size_y)
+                dsk = l.shape in ("DISK", "ELLIPSE")
+                a = s_x * s_y * (np.pi / 4 if dsk else 1.0)
+                L = col / (np.pi * a) if a > 0 else col * 0
+                p_est = float(col @ LUMA)
+            kind.append(k)
+            power.append(max(p_est, 0.0))
+            rad.append(L)
+            pos.append(m[:3, 3])
+            axis.append(d)
+            ex.append(x_axis)
+            ey.append(y_axis)
+            radius.append(r)
+            cos_half.append(ch)
+            smooth_inv.append(smi)
+            sx.append(s_x)
+            sy.append(s_y)
+            disk.append(dsk)
+            soft.append(bool(l.soft_falloff))
+            area.append(a)
+            self.names.append(l.name)
+        # emissive triangles
+        emission = scene.triangle_emission().astype(np.float64)
+        tri_ids = np.flatnonzero(emission.max(axis=1) > 0)
+        tp = scene.triangle_positions()[tri_ids].astype(np.float64)
+        e1, e2 = tp[:, 1] - tp[:, 0], tp[:, 2] - tp[:, 0]
+        cr = np.cross(e1, e2)
+        tri_area = 0.5 * np.linalg.norm(cr, axis=1)
+        keep = tri_area > 0
+        tri_ids, tp, e1, e2, cr, tri_area = tri_ids[keep], tp[keep], e1[keep], e2[keep], cr[keep], tri_area[keep]
+        n_an = len(kind)
+        self.num_analytic = n_an
+        self.emissive_triangles = tri_ids
+        nt = len(tri_ids)
+
+        def stack(xs, shape):
+            return np.array(xs, np.float64).reshape(shape)
+
+        tri_n = cr / np.maximum(np.linalg.norm(cr, axis=1, keepdims=True), 1e-30)
+        self.kind = np.concatenate([np.array(kind, np.int64), np.full(nt, TRIANGLE, np.int64)])
+        self.radiance = np.concatenate([stack(rad, (-1, 3)), emission[tri_ids]])
+        self.pos = np.concatenate([stack(pos, (-1, 3)), tp[:, 0]])
+        self.axis = np.concatenate([stack(axis, (-1, 3)), tri_n])
+        self.ex = np.concatenate([stack(ex, (-1, 3)), e1])
+        self.ey = np.concatenate([stack(ey, (-1, 3)), e2])
+        pad = np.zeros(nt)
+        self.radius = np.concatenate([stack(radius, (-1,)), pad])
+        self.cos_half = np.concatenate([stack(cos_half, (-1,)), pad])
+        self.smooth_inv = np.concatenate([stack(smooth_inv, (-1,)), pad])
+        self.size_x = np.concatenate([stack(sx, (-1,)), pad])
+        self.size_y = np.concatenate([stack(sy, (-1,)), pad])
+        self.disk = np.concatenate([np.array(disk, bool), np.zeros(nt, bool)])
+        self.soft = np.concatenate([np.array(soft, bool), np.zeros(nt, bool)])
+        self.area = np.concatenate([stack(area, (-1,)), tri_area])
+        power_all = np.concatenate([stack(power, (-1,)),
+                                    2 * np.pi * tri_area * (emission[tri_ids] @ LUMA)])
+        self.count = len(self.kind)
+        if self.count and strategy == "power" and power_all.sum() > 0:
+            pmf = power_all / power_all.sum()
+        elif self.count:
+            pmf = np.full(self.count, 1.0 / self.count)
+        else:
+            pmf = np.zeros(0)
+        self.pmf = pmf
+        self.cdf = np.cumsum(pmf)
+        if self.count:
+            self.cdf[-1] = 1.0
+
+    @property
+    def empty(self) -> bool:
+        return self.count == 0
+
+    def sample(self, p: np.ndarray, u_select: np.ndarray, u: np.ndarray) -> LightSample:
+        """Sample one emitter point per shading point.
+
+        p: (N,3) shading points; u_select: (N,) and u: (N,2) uniforms in [0,1).
+        """
+        n = len(p)
+        p = np.asarray(p, np.float64)
+        wi = np.zeros((n, 3))
+        wi[:, 2] = 1.0
+        dist = np.zeros(n)
+        weight = np.zeros((n, 3))
+        if self.empty or n == 0:
+            return LightSample(wi, dist, weight)
+        idx = sample_discrete(self.cdf, u_select)
+        kind = self.kind[idx]
+        pmf = self.pmf[idx]
+        for k, fn in ((POINT, self._point), (SPOT, self._point), (SUN, self._sun),
+                      (AREA, self._area), (TRIANGLE, self._triangle)):
+            m = np.flatnonzero(kind == k)
+            if m.size:
+                w, d, wt = fn(idx[m], p[m], u[m])
+                wi[m], dist[m] = w, d
+                weight[m] = wt / pmf[m, None]
+        weight = np.where(np.isfinite(weight), weight, 0.0)
+        return LightSample(wi, dist, weight)
+
+    # --------------------------------------------------------------- per-kind samplers
+    # each: (idx (M,), p (M,3), u (M,2)) -> (wi (M,3), dist (M,), L/pdf (M,3))
+
+    def _point(self, idx, p, u):
+        c = self.pos[idx]
+        r = self.radius[idx]
+        L = self.radiance[idx]
+        to_p = p - c
+        d = np.linalg.norm(to_p, axis=1)
+        d_safe = np.maximum(d, 1e-12)
+        axis = to_p / d_safe[:, None]  # from the light to the shading point
+        wi = -axis.copy()
+        dist = d.copy()
+        value = L / d_safe[:, None] ** 2  # r = 0: intensity / d^2
+        disk = (r > 0) & self.soft[idx]
+        if disk.any():  # Lambertian disk of radius r facing p
+            t, b = orthonormal_basis(axis[disk])
+            q2 = sample_concentric_disk(u[disk]) * r[disk, None]
+            q = c[disk] + q2[:, :1] * t + q2[:, 1:] * b
+            v = q - p[disk]
+            dd = np.linalg.norm(v, axis=1)
+            w = v / np.maximum(dd, 1e-12)[:, None]
+            cos_l = np.maximum(np.einsum("ij,ij->i", axis[disk], -w), 0.0)
+            wi[disk], dist[disk] = w, dd
+            value[disk] = L[disk] * (cos_l * np.pi * r[disk] ** 2 / np.maximum(dd, 1e-12) ** 2)[:, None]
+        sphere = (r > 0) & ~self.soft[idx]
+        if sphere.any():
+            rs, ds = r[sphere], d_safe[sphere]
+            outside = ds > rs
+            cos_max = np.where(outside, np.sqrt(np.maximum(0.0, 1 - (rs / ds) ** 2)), -1.0)
+            loc = sample_uniform_cone(u[sphere], cos_max)
+            w = _frame_to_world(loc, -axis[sphere])
+            cos_t = loc[:, 2]
+            t_hit = ds * cos_t - np.sqrt(np.maximum(0.0, rs ** 2 - ds ** 2 * (1 - cos_t ** 2)))
+            t_hit = np.where(outside, t_hit, ds * cos_t + np.sqrt(np.maximum(0.0, rs ** 2 - ds ** 2 * (1 - cos_t ** 2))))
+            wi[sphere], dist[sphere] = w, t_hit
+            value[sphere] = L[sphere] * (2 * np.pi * (1 - cos_max))[:, None]
+        spot = self.kind[idx] == SPOT
+        if spot.any():
+            cos_a = np.einsum("ij,ij->i", self.axis[idx[spot]], axis[spot])
+            ch = self.cos_half[idx[spot]]
+            si = self.smooth_inv[idx[spot]]
+            att = np.where(np.isinf(si), (cos_a > ch).astype(float), smoothstep((cos_a - ch) * np.where(np.isinf(si), 0, si)))
+            value[spot] *= att[:, None]
+        return wi, dist, value
+
+    def _sun(self, idx, p, u):
+        to_sun = -self.axis[idx]
+        ch = self.cos_half[idx]
+        L = self.radiance[idx]
+        delta = ch >= 1.0
+        loc = sample_uniform_cone(u, ch)
+        wi = np.where(delta[:, None], to_sun, _frame_to_world(loc, to_sun))
+        value = np.where(delta[:, None], L, L * (2 * np.pi * (1 - ch))[:, None])
+        return wi, np.full(len(idx), np.inf), value
+
+    def _area(self, idx, p, u):
+        sx, sy = self.size_x[idx], self.size_y[idx]
+        disk = self.disk[idx]
+        local = np.where(disk[:, None], 0.5 * sample_concentric_disk(u), u - 0.5)
+        q = (self.pos[idx] + (local[:, :1] * sx[:, None]) * self.ex[idx]
+             + (local[:, 1:] * sy[:, None]) * self.ey[idx])
+        v = q - p
+        dd = np.maximum(np.linalg.norm(v, axis=1), 1e-12)
+        w = v / dd[:, None]
+        cos_l = np.einsum("ij,ij->i", self.axis[idx], -w)  # light emits along axis (-Z)
+        value = self.radiance[idx] * (np.maximum(cos_l, 0.0) * self.area[idx] / dd ** 2)[:, None]
+        return w, dd, value
+
+    def _triangle(self, idx, p, u):
+        b = sample_triangle(u)
+        q = self.pos[idx] + b[:, :1] * self.ex[idx] + b[:, 1:] * self.ey[idx]
+        v = q - p
+        dd = np.maximum(np.linalg.norm(v, axis=1), 1e-12)
+        w = v / dd[:, None]
+        cos_l = np.abs(np.einsum("ij,ij->i", self.axis[idx], w))
+        value = self.radiance[idx] * (cos_l * self.area[idx] / dd ** 2)[:, None]
+        return w, dd, value
+
+
+def _frame_to_world(local: np.ndarray, z: np.ndarray) -> np.ndarray:
+    t, b = orthonormal_basis(z)
+    return local[:, :1] * t + local[:, 1:2] * b + local[:, 2:3] * z

@@ -1,0 +1,143 @@
+"""Sample sequences and warps. Each warp has ``sample_x(u) -> x`` and ``x_pdf(x) -> pdf``.
+
+Sequences: one Owen-scrambled Sobol sequence shared by all texels, decorrelated per texel by a
+Cranley–Patterson rotation hashed from (seed, atlas, pixel). A texel's samples therefore depend
+only on the seed, its atlas, its pixel and the sample index: never on threads, chunking or order.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import numpy as np
+
+# ----------------------------------------------------------------------------- sequences
+
+
+@functools.lru_cache(maxsize=8)
+def sobol_table(num_samples: int, dims: int, seed: int) -> np.ndarray:
+    """(num_samples, dims) float64 Owen-scrambled Sobol points in [0, 1)."""
+    from scipy.stats import qmc
+
+    m = max(0, int(np.ceil(np.log2(max(num_samples, 1)))))
+    pts = qmc.Sobol(d=dims, scramble=True, seed=np.random.default_rng([seed, 0x50B0])).random_base2(m)
+    pts = pts[:num_samples]
+    pts.setflags(write=False)
+    return pts
+
+
+def hash_uniform(keys: np.ndarray, stream: int, dims: int) -> np.ndarray:
+    """(N, dims) float64 in [0, 1) from a 64-bit integer hash of ``keys`` (N,) and ``stream``.
+
+    SplitMix64 finaliser: statistically good, stateless, vectorised.
+    """
+    k = np.asarray(keys, np.uint64)[:, None]
+    d = np.arange(dims, dtype=np.uint64)[None, :]
+    with np.errstate(over="ignore"):
+        x = k * np.uint64(0x9E3779B97F4A7C15) + (d + np.uint64(stream) * np.uint64(0x100000001B3)) * np.uint64(0xBF58476D1CE4E5B9)
+        x ^= x >> np.uint64(30)
+        x *= np.uint64(0xBF58476D1CE4E5B9)
+        x ^= x >> np.uint64(27)
+        x *= np.uint64(0x94D049BB133111EB)
+        x ^= x >> np.uint64(31)
+    return (x >> np.uint64(11)).astype(np.float64) * (1.0 / (1 << 53))
+
+
+class TexelSampler:
+    """Per-texel decorrelated QMC samples.
+
+    keys: (N,) int64 stable identity of each texel (e.g. atlas * 2**32 + pixel)
+    Dimension layout is the integrator's business; ``get`` returns (M, n) float64.
+    Dimensions beyond the Sobol table fall back to hashed random numbers.
+    """
+
+    def __init__(self, keys: np.ndarray, num_samples: int, dims: int, seed: int):
+        self.keys = np.asarray(keys, np.int64)
+        self.dims = dims
+        self.seed = int(seed)
+        self.table = sobol_table(int(num_samples), int(dims), int(seed))
+        self.shift = hash_uniform(self.keys ^ np.int64(self.seed * 0x2545F491), 7, dims)
+
+    def get(self, texel: np.ndarray, s: np.ndarray, d0: int, n: int) -> np.ndarray:
+        """(M, n) uniforms for paths (texel[i], sample s[i]), dimensions d0 .. d0+n-1."""
+        if d0 + n <= self.dims:
+            u = self.table[s, d0:d0 + n] + self.shift[texel, d0:d0 + n]
+            u -= np.floor(u)
+            return np.minimum(u, 1.0 - 2.0 ** -53)
+        mix = self.keys[texel] * np.int64(1_000_003) + np.asarray(s, np.int64)
+        return hash_uniform(mix, 1000 + d0 + 977 * self.seed, n)
+
+
+# ----------------------------------------------------------------------------- frames
+
+
+def orthonormal_basis(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(N,3) unit normals -> tangents t, b (N,3) with (t, b, n) right-handed (Duff et al. 2017)."""
+    n = np.asarray(n, np.float64)
+    sign = np.where(n[:, 2] >= 0, 1.0, -1.0)
+    a = -1.0 / (sign + n[:, 2])
+    b = n[:, 0] * n[:, 1] * a
+    t = np.stack([1.0 + sign * n[:, 0] ** 2 * a, sign * b, -sign * n[:, 0]], axis=1)
+    bb = np.stack([b, sign + n[:, 1] ** 2 * a, -n[:, 1]], axis=1)
+    return t, bb
+
+
+def to_world(local: np.ndarray, n: np.ndarray) -> np.ndarray:
+    t, b = orthonormal_basis(n)
+    return local[:, :1] * t + local[:, 1:2] * b + local[:, 2:3] * np.asarray(n, np.float64)
+
+
+# ----------------------------------------------------------------------------- warps
+
+
+def sample_concentric_disk(u: np.ndarray) -> np.ndarray:
+    """(N,2) in [0,1)^2 -> (N,2) uniform on the unit disk (Shirley–Chiu)."""
+    a = 2.0 * u[:, 0] - 1.0
+    b = 2.0 * u[:, 1] - 1.0
+    use_a = np.abs(a) > np.abs(b)
+    safe_a = np.where(a == 0, 1.0, a)
+    safe_b = np.where(b == 0, 1.0, b)
+    r = np.where(use_a, a, b)
+    phi = np.where(use_a, (np.pi / 4) * (b / safe_a), np.pi / 2 - (np.pi / 4) * (a / safe_b))
+    r = np.where((a == 0) & (b == 0), 0.0, r)
+    return np.stack([r * np.cos(phi), r * np.sin(phi)], axis=1)
+
+
+def sample_cosine_hemisphere(u: np.ndarray) -> np.ndarray:
+    """(N,2) -> (N,3) local directions about +Z with pdf cos(theta)/pi."""
+    d = sample_concentric_disk(u)
+    z = np.sqrt(np.maximum(0.0, 1.0 - (d ** 2).sum(axis=1)))
+    return np.column_stack([d, z])
+
+
+def cosine_hemisphere_pdf(local: np.ndarray) -> np.ndarray:
+    return np.maximum(local[..., 2], 0.0) / np.pi
+
+
+def sample_uniform_cone(u: np.ndarray, cos_max: np.ndarray | float) -> np.ndarray:
+    """(N,2) -> (N,3) local directions uniform in the cone about +Z with cos(theta) >= cos_max;
+    pdf = 1 / (2 pi (1 - cos_max))."""
+    cos_max = np.broadcast_to(np.asarray(cos_max, np.float64), u[:, 0].shape)
+    cos_t = 1.0 - u[:, 0] * (1.0 - cos_max)
+    sin_t = np.sqrt(np.maximum(0.0, 1.0 - cos_t ** 2))
+    phi = 2.0 * np.pi * u[:, 1]
+    return np.column_stack([sin_t * np.cos(phi), sin_t * np.sin(phi), cos_t])
+
+
+def uniform_cone_pdf(cos_max: np.ndarray | float) -> np.ndarray:
+    return 1.0 / (2.0 * np.pi * (1.0 - np.asarray(cos_max, np.float64)))
+
+
+def sample_triangle(u: np.ndarray) -> np.ndarray:
+    """(N,2) -> (N,2) barycentrics (b1, b2), uniform over the triangle (Heitz's low-distortion map)."""
+    u0, u1 = u[:, 0].copy(), u[:, 1].copy()
+    swap = u1 > u0
+    b0 = np.where(swap, u0 / 2, u0 - u1 / 2)
+    b1 = np.where(swap, u1 - u0 / 2, u1 / 2)
+    # (b0, b1) are weights of corners 0 and 1 of Heitz's layout; return weights of corners 1, 2
+    return np.column_stack([b1, 1.0 - b0 - b1])
+
+
+def sample_discrete(cdf: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """Inverse-CDF selection. cdf: (K,) increasing, last = 1. u: (N,) -> (N,) int64 in [0, K)."""
+    return np.minimum(np.searchsorted(cdf, u, side="right"), len(cdf) - 1)

@@ -1,0 +1,190 @@
+"""Direct light from every Blender light type and emissive triangles, against closed forms.
+
+Texel convention: texel = (1/pi) * integral of L_i cos = E / pi.
+"""
+
+import numpy as np
+import pytest
+
+from baker.accel import Accel
+from baker.envmap import Environment
+from baker.integrators.path import PathIntegrator, PathSettings, SurfacePoints
+from baker.lights import LightSampler
+from baker.scene import Light, Material
+
+from _scenes import box_inside, centred_rect_ff, mat4, plane_scene, quad
+from conftest import z_within
+
+P = 1000.0
+
+
+def estimate(scene, points, normals=None, samples=256, bounces=0, seed=0):
+    accel = Accel(scene.positions, scene.triangles, threads=2)
+    integ = PathIntegrator(scene, accel, LightSampler(scene), Environment(scene))
+    pts = np.asarray(points, float)
+    nrm = np.tile([0.0, 0.0, 1.0], (len(pts), 1)) if normals is None else np.asarray(normals, float)
+    film = integ.render(len(pts), np.arange(len(pts)), lambda t, j: SurfacePoints(pts[t], nrm[t], nrm[t]),
+                        PathSettings(samples=samples, bounces=bounces, seed=seed))
+    return film.mean(), np.sqrt(film.variance_of_mean())
+
+
+def test_point_light_inverse_square_cosine():
+    """E = I cos(theta) / d^2 with I = P / (4 pi): exact for a point light (no noise)."""
+    sc = plane_scene([Light("p", "POINT", (1, 1, 1), P, mat4([0, 0, 1.0]), radius=0.0)])
+    pts = np.array([[0, 0, 0], [1, 0, 0], [0.5, -2, 0], [3, 3, 0]], float)
+    m, _ = estimate(sc, pts, samples=4)
+    d = np.linalg.norm(pts - [0, 0, 1], axis=1)
+    cos = 1.0 / d
+    expected = P / (4 * np.pi) * cos / d ** 2 / np.pi
+    assert np.allclose(m[:, 0], expected, rtol=1e-5)
+    assert abs(m[0, 0] - 25.330) < 0.01  # CYCLES_FACTS: 25.328
+
+
+def test_point_light_colour_scales_channels():
+    sc = plane_scene([Light("p", "POINT", (1.0, 0.5, 0.25), P, mat4([0, 0, 2.0]))])
+    m, _ = estimate(sc, [[0, 0, 0]], samples=2)
+    assert np.allclose(m[0] / m[0, 0], [1, 0.5, 0.25])
+
+
+def test_soft_point_light_is_a_disk_facing_the_point():
+    """Cycles' soft-falloff point light of radius r: on-axis E = P / (4 pi (d^2 + r^2))."""
+    r = 0.5
+    sc = plane_scene([Light("p", "POINT", (1, 1, 1), P, mat4([0, 0, 1.0]), radius=r)])
+    m, se = estimate(sc, [[0, 0, 0]], samples=4096)
+    z_within(m[0, 0], se[0, 0], P / (4 * np.pi ** 2 * (1 + r * r)))
+    assert abs(m[0, 0] - 20.26) < 0.1  # CYCLES_FACTS
+
+
+def test_sphere_light_matches_point_when_above_horizon():
+    """A uniform sphere of radius r acts as a point of the same power when fully visible."""
+    sc = plane_scene([Light("p", "POINT", (1, 1, 1), P, mat4([0, 0, 1.0]), radius=0.5,
+                            soft_falloff=False)])
+    pts = [[0, 0, 0], [0.4, 0.3, 0]]
+    m, se = estimate(sc, pts, samples=4096)
+    d = np.linalg.norm(np.array(pts) - [0, 0, 1], axis=1)
+    z_within(m[:, 0], se[:, 0], P / (4 * np.pi ** 2) * (1 / d) / d ** 2)
+
+
+def test_spot_light_cone_and_blend():
+    size, blend = np.radians(60), 0.3
+    sc = plane_scene([Light("s", "SPOT", (1, 1, 1), P, mat4([0, 0, 1.0]), spot_size=size, spot_blend=blend)])
+    ch = np.cos(size / 2)
+    # a point at the cone's centre, one in the blend band, one outside
+    ang = np.array([0.0, np.arccos(ch + 0.5 * (1 - ch) * blend), size / 2 + 0.1])
+    pts = np.column_stack([np.tan(ang), np.zeros(3), np.zeros(3)])
+    m, _ = estimate(sc, pts, samples=4)
+    d = np.sqrt(1 + pts[:, 0] ** 2)
+    point = P / (4 * np.pi ** 2) * (1 / d) / d ** 2
+    x = 0.5
+    assert np.isclose(m[0, 0], point[0], rtol=1e-5)
+    assert np.isclose(m[1, 0], point[1] * (3 * x * x - 2 * x ** 3), rtol=1e-4)
+    assert m[2, 0] == 0.0
+
+
+@pytest.mark.parametrize("angle", [0.0, np.radians(10)])
+def test_sun_irradiance(angle):
+    """Sun strength S is irradiance at normal incidence: texel = S cos / pi."""
+    tilt = np.radians(30)
+    rot = np.array([[1, 0, 0], [0, np.cos(tilt), -np.sin(tilt)], [0, np.sin(tilt), np.cos(tilt)]])
+    sc = plane_scene([Light("sun", "SUN", (1, 1, 1), 3.0, mat4([0, 0, 5.0], rot), angle=angle)])
+    m, se = estimate(sc, [[0, 0, 0]], samples=4096)
+    expected = 3.0 * np.cos(tilt) / np.pi
+    if angle == 0:
+        assert np.isclose(m[0, 0], expected, rtol=1e-6)
+    else:  # a cap of half-angle a above the horizon: E = L pi sin^2(a) cos(tilt) = S cos(tilt)
+        z_within(m[0, 0], se[0, 0], expected)
+
+
+@pytest.mark.parametrize("shape,sx,sy", [("SQUARE", 0.6, 0.6), ("RECTANGLE", 0.8, 0.3),
+                                          ("DISK", 0.7, 0.7), ("ELLIPSE", 0.9, 0.4)])
+def test_area_light_on_axis(shape, sx, sy):
+    """One-sided Lambertian area light, L = P / (pi A), parallel to the receiver at d = 1."""
+    sc = plane_scene([Light("a", "AREA", (1, 1, 1), P, mat4([0, 0, 1.0]), shape=shape, size=sx, size_y=sy)])
+    m, se = estimate(sc, [[0, 0, 0]], samples=8192)
+    if shape in ("SQUARE", "RECTANGLE"):
+        A = sx * sy
+        F = centred_rect_ff(sx, sy, 1.0)
+    elif shape == "DISK":
+        R = sx / 2
+        A = np.pi * R * R
+        F = R * R / (R * R + 1)
+    else:  # ellipse on axis: integrate numerically in polar coordinates of the ellipse
+        a, b = sx / 2, sy / 2
+        A = np.pi * a * b
+        t = np.linspace(0, 2 * np.pi, 20001)[:-1]
+        # parallel emitter at d = 1: F = (1/pi) int d^2/(d^2+rho^2)^2 dA = mean_phi R^2/(1+R^2)
+        rmax = a * b / np.sqrt((b * np.cos(t)) ** 2 + (a * np.sin(t)) ** 2)
+        F = np.mean(rmax ** 2 / (1 + rmax ** 2))
+    L = P / (np.pi * A)
+    z_within(m[0, 0], se[0, 0], L * F)  # texel = E / pi = L F
+
+
+def test_area_light_is_one_sided():
+    flip = np.diag([1.0, -1.0, -1.0])  # -Z now points up: the light faces away from the plane
+    sc = plane_scene([Light("a", "AREA", (1, 1, 1), P, mat4([0, 0, 1.0], flip), size=0.5)])
+    m, _ = estimate(sc, [[0, 0, 0]], samples=64)
+    assert m[0, 0] == 0.0
+
+
+@pytest.mark.parametrize("facing", [-1.0, 1.0])
+def test_emissive_quad_two_sided(facing):
+    """An emissive square of radiance Le at height 1 gives texel = Le F, from either side."""
+    Le, half = 5.0, 0.25
+    em = quad("emitter", (0, 0, 1.0), half, normal_z=facing, material=1)
+    sc = plane_scene(extra=[em], materials=[Material("grey"), Material("glow", emission=(Le, Le, Le))])
+    m, se = estimate(sc, [[0, 0, 0]], samples=8192)
+    z_within(m[0, 0], se[0, 0], Le * centred_rect_ff(2 * half, 2 * half, 1.0))
+
+
+def test_light_selection_power_and_uniform_agree():
+    lights = [Light("p", "POINT", (1, 1, 1), P, mat4([0, 0, 1.0]), radius=0.2),
+              Light("a", "AREA", (1, 1, 1), 50.0, mat4([1, 0, 1.0]), size=0.5)]
+    sc = plane_scene(lights)
+    both, se = estimate(sc, [[0.2, 0, 0]], samples=8192)
+    parts = [estimate(plane_scene([l]), [[0.2, 0, 0]], samples=8192) for l in lights]
+    total = sum(p[0][0, 0] for p in parts)
+    total_se = np.sqrt(sum(p[1][0, 0] ** 2 for p in parts) + se[0, 0] ** 2)
+    z_within(both[0, 0], total_se, total)
+    assert np.isclose(LightSampler(sc).pmf.sum(), 1.0)
+    uni = LightSampler(sc, strategy="uniform")
+    assert np.allclose(uni.pmf, 0.5)
+
+
+def test_occluder_casts_a_shadow():
+    blocker = quad("blocker", (0, 0, 0.5), 0.2, material=0)
+    sc = plane_scene([Light("p", "POINT", (1, 1, 1), P, mat4([0, 0, 1.0]))], extra=[blocker])
+    m, _ = estimate(sc, [[0, 0, 0], [1.5, 0, 0]], samples=4)
+    assert m[0, 0] == 0.0 and m[1, 0] > 0
+
+
+def test_furnace():
+    """Closed box, albedo rho, uniform emission Le everywhere: every texel = Le / (1 - rho)."""
+    rho, Le = 0.5, 1.0
+    sc = __import__("baker.scene", fromlist=["from_objects"]).from_objects(
+        [box_inside("box")], [Material("m", (rho, rho, rho), emission=(Le, Le, Le))])
+    rng = np.random.default_rng(0)
+    pts = np.column_stack([rng.uniform(-0.9, 0.9, 16), rng.uniform(-0.9, 0.9, 16), np.full(16, -1.0)])
+    m, se = estimate(sc, pts, samples=1024, bounces=64)
+    z_within(m.mean(), np.sqrt((se ** 2).mean() / se.size), Le / (1 - rho))
+    assert np.all(np.abs(m - 2.0) < 6 * se + 1e-9)
+
+
+def test_textured_albedo_at_bounces():
+    """A floor of albedo 1 lit by a sun; the ceiling texel above gets the floor's light times
+    the floor's texture. Halving the texture halves the ceiling's indirect light."""
+    from dataclasses import replace
+
+    sun = Light("sun", "SUN", (1, 1, 1), 1.0, mat4([0, 0, 5.0]))
+    floor = quad("floor", (0, 0, 0), 50.0, material=0)
+    floor["corner_uvs"] = np.zeros((2, 3, 2))
+    ceil_pts = [[0, 0, 1.0]]
+    down = [[0, 0, -1.0]]
+    res = []
+    for value in (1.0, 0.5):
+        tex = np.full((2, 2, 3), value, np.float32)
+        sc = __import__("baker.scene", fromlist=["from_objects"]).from_objects(
+            [floor], [Material("tex", (1, 1, 1), base_color_texture=0)], lights=(sun,), textures=(tex,))
+        res.append(estimate(sc, ceil_pts, normals=down, samples=4096, bounces=1))
+    # ceiling (facing down) sees an infinite floor of radiance rho * S / pi: texel = rho S / pi
+    for (m, se), rho in zip(res, (1.0, 0.5)):
+        z_within(m[0, 0], se[0, 0], rho / np.pi)
