@@ -17,7 +17,9 @@ CORNELL = SHARED / "cornell_box" / "CornellBox-Original.obj"
 
 
 def read_obj(path) -> list[tuple[str, np.ndarray, np.ndarray]]:
-    """[(name, positions (V,3) float32, triangles (T,3) int64 local)] per object/group."""
+    """[(name, positions (V,3) float32, triangles (T,3) int64 local)], one part per group or
+    material run (named after the material when there is one: the Cornell box declares its
+    groups after their faces)."""
     verts, groups = [], []
     name, faces = "default", []
     for line in open(path):
@@ -26,10 +28,11 @@ def read_obj(path) -> list[tuple[str, np.ndarray, np.ndarray]]:
             continue
         if s[0] == "v":
             verts.append([float(x) for x in s[1:4]])
-        elif s[0] in ("o", "g"):
+        elif s[0] in ("o", "g", "usemtl"):  # a new part at every group or material change
+            new = s[1] if len(s) > 1 else "default"
             if faces:
                 groups.append((name, faces))
-            name, faces = (s[1] if len(s) > 1 else "default"), []
+            name, faces = new, []
         elif s[0] == "f":
             idx = [int(t.split("/")[0]) for t in s[1:]]
             idx = [i - 1 if i > 0 else len(verts) + i for i in idx]

@@ -1,0 +1,400 @@
+"""UV rasteriser: the texels of an atlas, each with its triangle, world position and normals;
+and the leak guard, which moves or invalidates texels whose sample point lies inside
+geometry.
+
+Texel coordinates: texel (column x, row y, row 0 at the top) is the square
+``[x, x+1] x [y, y+1]`` in image coordinates ``(u * W, (1 - v) * H)``; its centre is
+``(x + 0.5, y + 0.5)``.
+
+Ownership. A texel whose centre lies inside a triangle belongs to it. Centres exactly on an
+edge go to one side only (a top-left rule on edges evaluated in a canonical endpoint order, so
+two triangles sharing an edge compute bit-identical, opposite edge functions: never both,
+never neither). Overlapping UVs: the largest barycentric margin wins, then the lowest
+triangle index. A texel whose centre is outside every triangle but whose square a triangle
+overlaps (a border texel, needed for bilinear filtering) belongs to the triangle covering most
+of its 4x4 subsamples, then the nearest one, then the lowest index; its sample point is the
+centre clamped to the nearest point of that triangle.
+
+Everything is vectorised over (triangle, texel) candidate pairs from bounding boxes, in
+blocks of triangles.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+SUB = 4  # coverage supersampling: SUB x SUB points per texel
+_BLOCK_PAIRS = 1 << 21  # candidate pairs per block
+_POPCOUNT16 = np.array([bin(i).count("1") for i in range(1 << 16)], np.uint8)
+
+
+@dataclass(frozen=True)
+class Texels:
+    """The covered texels of one atlas, sorted by ``pixel``.
+
+    atlas, width, height: which atlas and its size
+    pixel:         (N,) int64 flat index y * W + x (row 0 = top)
+    triangle:      (N,) int32 scene triangle that owns the texel
+    position:      (N, 3) float32 world position of the sample point (texel centre, clamped
+                   into the triangle for border texels; moved by `leak_guard`)
+    normal:        (N, 3) float32 unit interpolated shading normal
+    geo_normal:    (N, 3) float32 unit geometric normal of the triangle (winding order)
+    bary:          (N, 2) float32 barycentrics (b1, b2) of the sample point in ``triangle``
+    coverage:      (N,) float32 fraction of the texel square covered by the atlas' triangles
+    center_inside: (N,) bool the texel centre lies inside ``triangle``
+    valid:         (N,) bool False where the leak guard found the texel buried in geometry
+    moved:         (N,) bool the leak guard moved the sample point
+    world_size:    (N,) float32 approximate world-space edge length of the texel
+    """
+
+    atlas: int
+    width: int
+    height: int
+    pixel: np.ndarray
+    triangle: np.ndarray
+    position: np.ndarray
+    normal: np.ndarray
+    geo_normal: np.ndarray
+    bary: np.ndarray
+    coverage: np.ndarray
+    center_inside: np.ndarray
+    valid: np.ndarray
+    moved: np.ndarray
+    world_size: np.ndarray
+
+    def __len__(self) -> int:
+        return int(self.pixel.shape[0])
+
+    @property
+    def x(self) -> np.ndarray:
+        return (self.pixel % self.width).astype(np.int64)
+
+    @property
+    def y(self) -> np.ndarray:
+        return (self.pixel // self.width).astype(np.int64)
+
+    def image(self, values: np.ndarray, fill=0.0) -> np.ndarray:
+        """Scatter per-texel ``values`` (N, ...) into an (H, W, ...) image."""
+        values = np.asarray(values)
+        out = np.full((self.height * self.width,) + values.shape[1:], fill, values.dtype)
+        out[self.pixel] = values
+        return out.reshape((self.height, self.width) + values.shape[1:])
+
+
+# ----------------------------------------------------------------------------- geometry
+
+def _texel_coords(atlas, index: int, tris: np.ndarray) -> np.ndarray:
+    """(n,3,2) float64 image coordinates of the given triangles' corners."""
+    W, H = atlas.sizes[index]
+    uv = atlas.uvs[tris].astype(np.float64)
+    return np.stack([uv[..., 0] * W, (1.0 - uv[..., 1]) * H], axis=-1)
+
+
+def _edges(q: np.ndarray):
+    """Edge functions of triangles q (n,3,2), edge i opposite vertex i, in canonical order.
+
+    Returns (A, B, C, sgn, toplft): E_i(p) = A_i p.x + B_i p.y + C_i is twice the signed area
+    of (edge i, p) with the triangle's own winding; sgn (n,) +-1 makes ``sgn * E >= 0``
+    inside; toplft (n,3) bool says whether points exactly on edge i belong to the triangle.
+    """
+    s = q[:, [1, 2, 0]]  # edge i goes from vertex i+1 to vertex i+2
+    e = q[:, [2, 0, 1]]
+    swap = (s[..., 0] > e[..., 0]) | ((s[..., 0] == e[..., 0]) & (s[..., 1] > e[..., 1]))
+    q0 = np.where(swap[..., None], e, s)
+    q1 = np.where(swap[..., None], s, e)
+    d = q1 - q0
+    A = -d[..., 1]
+    B = d[..., 0]
+    C = -(A * q0[..., 0] + B * q0[..., 1])
+    f = np.where(swap, -1.0, 1.0)  # back to the triangle's own edge direction
+    A, B, C = A * f, B * f, C * f
+    area2 = A[:, 0] * q[:, 0, 0] + B[:, 0] * q[:, 0, 1] + C[:, 0]  # E_0 at vertex 0
+    sgn = np.where(area2 < 0, -1.0, 1.0)
+    # oriented edge vector (inside on the left for sgn = +1); top-left tie rule, antisymmetric
+    ox = (e[..., 0] - s[..., 0]) * sgn[:, None]
+    oy = (e[..., 1] - s[..., 1]) * sgn[:, None]
+    toplft = (oy > 0) | ((oy == 0) & (ox < 0))
+    return A, B, C, sgn, toplft, np.abs(area2)
+
+
+def _closest_bary(q: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """Barycentrics (n,3) of the point of triangle q (n,3,2) nearest to p (n,2)."""
+    a, b, c = q[:, 0], q[:, 1], q[:, 2]
+    v0, v1, v2 = b - a, c - a, p - a
+    d00 = (v0 * v0).sum(1)
+    d01 = (v0 * v1).sum(1)
+    d11 = (v1 * v1).sum(1)
+    d20 = (v2 * v0).sum(1)
+    d21 = (v2 * v1).sum(1)
+    den = d00 * d11 - d01 * d01
+    den = np.where(den == 0, 1.0, den)
+    b1 = (d11 * d20 - d01 * d21) / den
+    b2 = (d00 * d21 - d01 * d20) / den
+    bary = np.stack([1 - b1 - b2, b1, b2], 1)
+    out = bary.copy()
+    outside = (bary < 0).any(1)
+    if outside.any():
+        qo, po = q[outside], p[outside]
+        best = np.full(len(po), np.inf)
+        res = np.zeros((len(po), 3))
+        for i, j in ((0, 1), (1, 2), (2, 0)):  # three edges, each vectorised
+            s, e = qo[:, i], qo[:, j]
+            d = e - s
+            L = (d * d).sum(1)
+            t = np.clip(((po - s) * d).sum(1) / np.where(L > 0, L, 1.0), 0.0, 1.0)
+            dist = (((s + t[:, None] * d) - po) ** 2).sum(1)
+            better = dist < best
+            best = np.where(better, dist, best)
+            r = np.zeros((len(po), 3))
+            r[np.arange(len(po)), i] = 1 - t
+            r[np.arange(len(po)), j] += t
+            res = np.where(better[:, None], r, res)
+        out[outside] = res
+    return out
+
+
+def _world(scene, tri: np.ndarray, bary3: np.ndarray):
+    """World position (n,3) and unit shading normal (n,3) at barycentrics bary3 (n,3)."""
+    p = scene.positions[scene.triangles[tri]].astype(np.float64)
+    pos = np.einsum("nk,nkj->nj", bary3, p)
+    nrm = np.einsum("nk,nkj->nj", bary3, scene.corner_normals[tri].astype(np.float64))
+    g = _geo_normals(scene, tri).astype(np.float64)
+    ln = np.linalg.norm(nrm, axis=1, keepdims=True)
+    nrm = np.where(ln > 1e-12, nrm / np.where(ln > 1e-12, ln, 1.0), g)
+    return pos.astype(np.float32), nrm.astype(np.float32)
+
+
+def _geo_normals(scene, tri: np.ndarray) -> np.ndarray:
+    p = scene.positions[scene.triangles[tri]].astype(np.float64)
+    n = np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])
+    ln = np.linalg.norm(n, axis=1, keepdims=True)
+    return (n / np.where(ln > 0, ln, 1.0)).astype(np.float32)
+
+
+# ----------------------------------------------------------------------------- rasterise
+
+def _candidate_pairs(bx0, bx1, by0, by1, rows):
+    """(tri-row, x, y) for every texel in each bounding box of ``rows``."""
+    bw = (bx1 - bx0)[rows]
+    n = bw * (by1 - by0)[rows]
+    r = np.repeat(rows, n)
+    off = np.arange(int(n.sum()), dtype=np.int64) - np.repeat(np.cumsum(n) - n, n)
+    bwr = bw.repeat(n)
+    return r, bx0[r] + off % bwr, by0[r] + off // bwr
+
+
+def rasterize(scene, atlas, index: int) -> Texels:
+    """Texels of atlas ``index`` (see the module docstring for the ownership rules)."""
+    W, H = atlas.sizes[index]
+    tris = np.flatnonzero(np.asarray(atlas.tri_atlas) == index).astype(np.int64)
+    q = _texel_coords(atlas, index, tris)
+    A, B, C, sgn, toplft, area2 = _edges(q)
+    wp = scene.positions[scene.triangles[tris]].astype(np.float64)
+    warea2 = np.linalg.norm(np.cross(wp[:, 1] - wp[:, 0], wp[:, 2] - wp[:, 0]), axis=1)
+    ext = float(np.ptp(scene.positions, axis=0).max()) if len(scene.positions) else 1.0
+    ok = (area2 > 1e-9) & (warea2 > 1e-12 * max(ext, 1e-6) ** 2) & np.isfinite(q).all((1, 2))
+    lo = np.floor(q.min(1))
+    hi = np.ceil(q.max(1))
+    bx0 = np.clip(lo[:, 0], 0, W).astype(np.int64)
+    by0 = np.clip(lo[:, 1], 0, H).astype(np.int64)
+    bx1 = np.clip(hi[:, 0], 0, W).astype(np.int64)
+    by1 = np.clip(hi[:, 1], 0, H).astype(np.int64)
+    nbox = np.where(ok, (bx1 - bx0) * (by1 - by0), 0)
+    elen = np.hypot(A, B)  # (n,3)
+    eps = 1e-7 * np.maximum(elen, 1.0)
+    offs = (np.arange(SUB) + 0.5) / SUB
+    sox, soy = np.meshgrid(offs, offs)
+    sox, soy = sox.reshape(-1), soy.reshape(-1)
+    bits = (1 << np.arange(SUB * SUB)).astype(np.uint16)
+
+    cols: dict[str, list] = {k: [] for k in ("pix", "tri", "inside", "k3", "dist", "mask", "b")}
+    rows_all = np.flatnonzero(nbox > 0)
+    csum = np.cumsum(nbox[rows_all])
+    total = int(csum[-1]) if len(csum) else 0
+    splits = np.searchsorted(csum, np.arange(_BLOCK_PAIRS, total, _BLOCK_PAIRS), side="left")
+    bounds = np.unique(np.r_[0, splits, len(rows_all)])
+    for a0, a1 in zip(bounds[:-1], bounds[1:]):
+        rows = rows_all[a0:a1]
+        if len(rows) == 0:
+            continue
+        r, px, py = _candidate_pairs(bx0, bx1, by0, by1, rows)
+        cx, cy = px + 0.5, py + 0.5
+        Ar, Br, Cr, sr = A[r], B[r], C[r], sgn[r][:, None]
+        Ec = sr * (Ar * cx[:, None] + Br * cy[:, None] + Cr)  # (P,3) inside >= 0
+        half = 0.5 * (np.abs(Ar) + np.abs(Br))
+        overlap = (Ec + half > eps[r]).all(1)
+        r, px, py, Ec, half = r[overlap], px[overlap], py[overlap], Ec[overlap], half[overlap]
+        Ar, Br, Cr, sr = Ar[overlap], Br[overlap], Cr[overlap], sr[overlap]
+        tl = toplft[r]
+        inside = ((Ec > 0) | ((Ec == 0) & tl)).all(1)
+        full = (Ec - half >= 0).all(1)
+        mask = np.where(full, np.uint16(0xFFFF), np.uint16(0))
+        part = np.flatnonzero(~full)
+        if len(part):
+            sx = px[part, None] + sox[None, :]
+            sy = py[part, None] + soy[None, :]
+            Es = sr[part, None, :] * (Ar[part, None, :] * sx[..., None] + Br[part, None, :] * sy[..., None]
+                                      + Cr[part, None, :])
+            inn = (Es >= 0).all(2)  # (p, 16)
+            mask[part] = (inn * bits).sum(1).astype(np.uint16)
+        count = _POPCOUNT16[mask].astype(np.float64)
+        b3 = Ec / area2[r][:, None]
+        margin = b3.min(1)
+        # sample point: centre, or nearest point of the triangle
+        bary = np.where(inside[:, None], b3, 0.0)
+        out = np.flatnonzero(~inside)
+        dist = np.zeros(len(r))
+        if len(out):
+            pc = np.stack([px[out] + 0.5, py[out] + 0.5], 1)
+            bo = _closest_bary(q[r[out]], pc)
+            bo = np.clip(bo, 0.0, None)
+            bo /= bo.sum(1, keepdims=True)
+            bary[out] = bo
+            near = np.einsum("nk,nkj->nj", bo, q[r[out]])
+            dist[out] = np.hypot(*(near - pc).T)
+        cols["pix"].append(py * W + px)
+        cols["tri"].append(tris[r])
+        cols["inside"].append(inside)
+        cols["k3"].append(np.where(inside, -margin, -count))
+        cols["dist"].append(dist)
+        cols["mask"].append(mask)
+        cols["b"].append(bary)
+
+    if not cols["pix"]:
+        return _empty(index, W, H)
+    pix = np.concatenate(cols["pix"])
+    tri = np.concatenate(cols["tri"])
+    inside = np.concatenate(cols["inside"])
+    k3 = np.concatenate(cols["k3"])
+    dist = np.concatenate(cols["dist"])
+    mask = np.concatenate(cols["mask"])
+    bary = np.concatenate(cols["b"])
+    order = np.lexsort((tri, dist, k3, ~inside, pix))
+    pix_s = pix[order]
+    first = np.flatnonzero(np.r_[True, pix_s[1:] != pix_s[:-1]])
+    own = order[first]
+    cov = _POPCOUNT16[np.bitwise_or.reduceat(mask[order], first)].astype(np.float32) / (SUB * SUB)
+    otri = tri[own].astype(np.int64)
+    ob = bary[own]
+    pos, nrm = _world(scene, otri, ob)
+    g = _geo_normals(scene, otri)
+    # texel edge length in metres: sqrt(world area / uv area in texels) of the owner
+    inv = np.searchsorted(tris, otri)
+    ws = np.sqrt(warea2[inv] / np.maximum(area2[inv], 1e-30)).astype(np.float32)
+    n = len(own)
+    return Texels(atlas=index, width=W, height=H, pixel=pix_s[first].astype(np.int64),
+                  triangle=otri.astype(np.int32), position=pos, normal=nrm, geo_normal=g,
+                  bary=ob[:, 1:].astype(np.float32), coverage=cov,
+                  center_inside=inside[own], valid=np.ones(n, bool), moved=np.zeros(n, bool),
+                  world_size=ws)
+
+
+def _empty(index, W, H) -> Texels:
+    z3 = np.zeros((0, 3), np.float32)
+    return Texels(index, W, H, np.zeros(0, np.int64), np.zeros(0, np.int32), z3, z3, z3,
+                  np.zeros((0, 2), np.float32), np.zeros(0, np.float32), np.zeros(0, bool),
+                  np.zeros(0, bool), np.zeros(0, bool), np.zeros(0, np.float32))
+
+
+def sample_points(scene, atlas, texels: Texels, jitter: np.ndarray):
+    """Points inside each texel's square, mapped into its triangle.
+
+    jitter: (N, 2) in [0, 1)^2, the point ``(x + jx, y + jy)`` in image coordinates (row 0
+    at the top; (0.5, 0.5) is the centre). Barycentrics are clamped into the texel's
+    triangle (nearest point in UV space).
+    Returns (position (N,3) float32, unit shading normal (N,3) float32, bary (N,2) float32).
+    With jitter (0.5, 0.5) this reproduces `rasterize`'s sample points.
+    """
+    jitter = np.asarray(jitter, np.float64).reshape(-1, 2)
+    tri = texels.triangle.astype(np.int64)
+    q = _texel_coords(atlas, texels.atlas, tri)
+    p = np.stack([texels.x + jitter[:, 0], texels.y + jitter[:, 1]], 1)
+    A, B, C, sgn, _, area2 = _edges(q)
+    b3 = sgn[:, None] * (A * p[:, :1] + B * p[:, 1:] + C) / np.maximum(area2, 1e-300)[:, None]
+    out = (b3 < 0).any(1)
+    if out.any():
+        bo = np.clip(_closest_bary(q[out], p[out]), 0.0, None)
+        b3[out] = bo / bo.sum(1, keepdims=True)
+    pos, nrm = _world(scene, tri, b3)
+    return pos, nrm, b3[:, 1:].astype(np.float32)
+
+
+# ----------------------------------------------------------------------------- leak guard
+
+TANGENT_RAYS = 8
+HEMISPHERE_RAYS = 16
+INVALID_BACKFACE_FRACTION = 0.5
+
+
+def _frames(n: np.ndarray):
+    a = np.where(np.abs(n[:, :1]) < 0.9, np.array([[1.0, 0, 0]]), np.array([[0, 1.0, 0]]))
+    t = np.cross(n, a)
+    t /= np.linalg.norm(t, axis=1, keepdims=True)
+    return t, np.cross(n, t)
+
+
+def _hemisphere_dirs(k: int) -> np.ndarray:
+    """k fixed, well spread, cosine-distributed local directions (z up)."""
+    i = np.arange(k) + 0.5
+    r = np.sqrt(i / k)
+    phi = i * np.pi * (3.0 - np.sqrt(5.0))
+    return np.stack([r * np.cos(phi), r * np.sin(phi), np.sqrt(1 - r * r)], 1)
+
+
+def leak_guard(scene, accel, texels: Texels) -> Texels:
+    """Move texel sample points out of geometry, or mark them invalid.
+
+    1. From each point (lifted off its surface) cast TANGENT_RAYS rays in the tangent plane,
+       tilted slightly up, as long as the texel diagonal. The nearest hit on a *back* face
+       (the ray leaves through a surface from behind: we are inside or behind it) moves the
+       point just past the hit, projected back onto the texel's surface plane (``moved``).
+    2. From the (moved) point cast HEMISPHERE_RAYS cosine-spread rays; if at least
+       INVALID_BACKFACE_FRACTION of them hit back faces, the point is still enclosed
+       (``valid`` = False).
+    Vectorised over texels; rays go to ``accel`` in batches. Returns a new Texels.
+    """
+    N = len(texels)
+    if N == 0:
+        return texels
+    p = texels.position.astype(np.float64)
+    n = texels.geo_normal.astype(np.float64)
+    s = texels.world_size.astype(np.float64) * np.sqrt(2.0)
+    t, b = _frames(n)
+    gn = accel.geo_normals
+    lift = accel.epsilon(p).astype(np.float64)[:, None] * n
+    # 1. tangent rays
+    ang = (np.arange(TANGENT_RAYS) + 0.5) * (2 * np.pi / TANGENT_RAYS)
+    d = (np.cos(ang)[None, :, None] * t[:, None] + np.sin(ang)[None, :, None] * b[:, None]
+         + 0.05 * n[:, None])
+    d /= np.linalg.norm(d, axis=2, keepdims=True)
+    o = np.repeat(p + lift, TANGENT_RAYS, axis=0)
+    dd = d.reshape(-1, 3)
+    tmax = np.repeat(s, TANGENT_RAYS)
+    hit, th, _, _ = accel.intersect(o.astype(np.float32), dd.astype(np.float32), tmax.astype(np.float32))
+    back = (hit >= 0) & (th <= tmax)
+    back &= np.einsum("ij,ij->i", dd, gn[np.maximum(hit, 0)]) > 0
+    th = np.where(back, th, np.inf).reshape(N, TANGENT_RAYS)
+    k = th.argmin(1)
+    tbest = th[np.arange(N), k]
+    moved = np.isfinite(tbest)
+    newp = p.copy()
+    if moved.any():
+        m = np.flatnonzero(moved)
+        dm = d[m, k[m]]
+        step = tbest[m] + np.maximum(0.05 * s[m], 4 * accel.epsilon(p[m]))
+        q = p[m] + lift[m] + dm * step[:, None]
+        q -= n[m] * ((q - p[m]) * n[m]).sum(1, keepdims=True)  # back onto the surface plane
+        newp[m] = q
+    # 2. enclosure test
+    loc = _hemisphere_dirs(HEMISPHERE_RAYS)
+    hd = (loc[None, :, :1] * t[:, None] + loc[None, :, 1:2] * b[:, None] + loc[None, :, 2:] * n[:, None])
+    ho = np.repeat(newp + accel.epsilon(newp).astype(np.float64)[:, None] * n, HEMISPHERE_RAYS, axis=0)
+    hdd = hd.reshape(-1, 3)
+    hh, _, _, _ = accel.intersect(ho.astype(np.float32), hdd.astype(np.float32))
+    hback = (hh >= 0) & (np.einsum("ij,ij->i", hdd, gn[np.maximum(hh, 0)]) > 0)
+    frac = hback.reshape(N, HEMISPHERE_RAYS).mean(1)
+    valid = frac < INVALID_BACKFACE_FRACTION
+    return replace(texels, position=newp.astype(np.float32), moved=texels.moved | moved,
+                   valid=texels.valid & valid)
