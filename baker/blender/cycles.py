@@ -1,0 +1,246 @@
+"""The Cycles reference: bake Cycles' Diffuse pass (Color off) into the lightmap UVs.
+
+The texel convention is DESIGN.md's: outgoing radiance = albedo x texel for a Lambertian
+surface, which is exactly what Cycles' Diffuse bake gives with the Color contribution off.
+Every material is reduced to a Diffuse BSDF of its base colour (image texture kept) plus its
+emission, so the reference sees the same scene as baker's integrators.
+
+Importing this module does not import bpy.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Mapping
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import BlenderError, InputError, SettingsError
+from .extract import (ATLAS_PROP, BAKE_PROP, DEFAULT_MATERIAL, GEOMETRY_TYPES, LIGHTMAP_UV,
+                      _rgb, base_color_image_node, image_uv_map, open_blend,
+                      render_visible_objects, surface_shader)
+
+TARGET_IMAGE = "baker_cycles_{:02d}"
+TARGET_NODE = "baker_bake_target"
+
+
+def bake_diffuse(blend_path: str | Path, atlas_sizes: list[tuple[int, int]], *,
+                 atlas_of_object: Mapping[str, int] | None = None, direct: bool = True,
+                 indirect: bool = True, samples: int = 256, seed: int = 0,
+                 uv_layer: str = LIGHTMAP_UV, threads: int | None = None,
+                 max_bounces: int | None = None) -> list[np.ndarray]:
+    """Bake Cycles' Diffuse pass of a lightmapped .blend; one (H, W, 3) float32 image per atlas
+    (linear, row 0 = top, texel = irradiance / pi in DESIGN.md's convention).
+
+    atlas_sizes:     (width, height) of each atlas
+    atlas_of_object: {object name: atlas index} of the objects to bake; default: every
+                     render-visible mesh with ``uv_layer``, at its ``baker_lightmap_atlas``
+                     property (0 if absent), skipping objects marked ``baker_bake = False``
+    direct/indirect: Cycles' pass_filter contributions (at least one)
+    samples, seed:   Cycles samples per texel (adaptive sampling off) and seed
+    threads:         CPU threads (None: all cores)
+    max_bounces:     if given, Cycles' total and diffuse bounce limits (else the file's)
+
+    The input file is not modified. Raises BlenderError if Cycles refuses the bake.
+    """
+    if not (direct or indirect):
+        raise SettingsError("bake needs direct or indirect light (or both)", subject="bake",
+                            code="E-BAKE-PASS")
+    if samples < 1:
+        raise SettingsError(f"samples must be >= 1, got {samples}", subject="bake",
+                            code="E-BAKE-SAMPLES")
+    sizes = [(int(w), int(h)) for w, h in atlas_sizes]
+    if not sizes or min(min(s) for s in sizes) < 1:
+        raise SettingsError(f"bad atlas sizes {atlas_sizes}", subject="bake", code="E-BAKE-SIZE")
+    bpy = open_blend(blend_path)
+    sc = bpy.context.scene
+    view_layer = bpy.context.view_layer
+    visible = render_visible_objects(sc, view_layer)
+    targets = _bake_targets(bpy, visible, atlas_of_object, uv_layer, len(sizes))
+    if not targets:
+        raise InputError(f"no object has a UV map named {uv_layer!r} to bake into",
+                         subject=f'file "{blend_path}"',
+                         fix="write the lightmap UVs first (baker.blender.writeback)",
+                         code="E-NO-LIGHTMAP-UV")
+
+    images = []
+    for i, (w, h) in enumerate(sizes):
+        img = bpy.data.images.new(TARGET_IMAGE.format(i), w, h, alpha=False, float_buffer=True,
+                                  is_data=True)
+        img.colorspace_settings.name = "Non-Color"
+        images.append(img)
+
+    reduced: dict[str, object] = {}
+    for ob in visible:
+        if ob.type not in GEOMETRY_TYPES:
+            continue
+        atlas = targets.get(ob.name)
+        if atlas is not None and ob.data.users > 1:
+            ob.data = ob.data.copy()  # private mesh: its material slots may change
+        if len(ob.material_slots) == 0 and hasattr(ob.data, "materials"):
+            ob.data.materials.append(None)
+        for slot in ob.material_slots:
+            if atlas is None:
+                key = slot.material.name if slot.material is not None else None
+                if key not in reduced:
+                    reduced[key] = _reduced_material(bpy, slot.material)
+                slot.material = reduced[key]
+            else:  # a private copy per baked object: its own target image node
+                m = _reduced_material(bpy, slot.material)
+                _add_target(m, images[atlas])
+                slot.material = m
+
+    _configure_cycles(sc, samples, seed, threads, max_bounces)
+    for ob in view_layer.objects:
+        ob.select_set(False)
+    baked = [bpy.data.objects[n] for n in sorted(targets)]
+    for ob in baked:
+        ob.hide_viewport = False
+        ob.hide_select = False
+        ob.hide_set(False)
+        ob.select_set(True)
+    view_layer.objects.active = baked[0]
+    passes = ({"DIRECT"} if direct else set()) | ({"INDIRECT"} if indirect else set())
+    try:
+        result = bpy.ops.object.bake(type="DIFFUSE", pass_filter=passes, margin=0,
+                                     use_clear=True, uv_layer=uv_layer,
+                                     target="IMAGE_TEXTURES", save_mode="INTERNAL",
+                                     use_selected_to_active=False)
+    except RuntimeError as e:
+        raise BlenderError(f"Cycles refused the bake ({str(e).strip()})",
+                           subject=f'file "{blend_path}"',
+                           fix="check that every baked object has the lightmap UV map",
+                           code="E-CYCLES-BAKE") from None
+    if "FINISHED" not in result:
+        raise BlenderError(f"Cycles did not bake (returned {sorted(result)})",
+                           subject=f'file "{blend_path}"',
+                           fix="check the bake targets and UV maps", code="E-CYCLES-BAKE")
+    return [_read_image(img) for img in images]
+
+
+def _bake_targets(bpy, visible, atlas_of_object, uv_layer, n_atlases) -> dict[str, int]:
+    """{object name: atlas} of the objects to bake."""
+    if atlas_of_object is not None:
+        out = {}
+        for name, atlas in atlas_of_object.items():
+            ob = bpy.data.objects.get(name)
+            if ob is None or ob.type != "MESH":
+                raise InputError("no mesh object of this name in the file",
+                                 subject=f'object "{name}"', code="E-NO-OBJECT")
+            if uv_layer not in ob.data.uv_layers:
+                raise InputError(f"the mesh has no UV map {uv_layer!r}", subject=f'object "{name}"',
+                                 fix="write the lightmap UVs first", code="E-NO-LIGHTMAP-UV")
+            out[name] = int(atlas)
+    else:
+        out = {ob.name: int(ob.get(ATLAS_PROP, 0)) for ob in visible
+               if ob.type == "MESH" and uv_layer in ob.data.uv_layers
+               and bool(ob.get(BAKE_PROP, True)) and len(ob.data.polygons) > 0}
+    for name, a in out.items():
+        if not 0 <= a < n_atlases:
+            raise InputError(f"atlas index {a} but only {n_atlases} atlas sizes given",
+                             subject=f'object "{name}"', code="E-BAD-ATLAS")
+    return out
+
+
+def _reduced_material(bpy, mat):
+    """A new material: Diffuse BSDF of ``mat``'s base colour (its image texture and UV map
+    kept) plus its emission. ``None`` gives Cycles' default grey."""
+    name = f"{DEFAULT_MATERIAL.name if mat is None else mat.name}.baker_diffuse"
+    base = DEFAULT_MATERIAL.base_color
+    emission = (0.0, 0.0, 0.0)
+    img_node = None
+    if mat is not None:
+        base = _rgb(mat.diffuse_color)
+        shader = surface_shader(mat)
+        if shader is not None:
+            if shader.type == "BSDF_PRINCIPLED":
+                base = _rgb(shader.inputs["Base Color"].default_value)
+                s = float(shader.inputs["Emission Strength"].default_value)
+                emission = tuple(c * s for c in _rgb(shader.inputs["Emission Color"].default_value))
+            elif shader.type == "BSDF_DIFFUSE":
+                base = _rgb(shader.inputs["Color"].default_value)
+            elif shader.type == "EMISSION":
+                base = (0.0, 0.0, 0.0)
+                s = float(shader.inputs["Strength"].default_value)
+                emission = tuple(c * s for c in _rgb(shader.inputs["Color"].default_value))
+            img_node = base_color_image_node(mat)
+    m = bpy.data.materials.new(name)
+    m.use_nodes = True
+    nt = m.node_tree
+    nt.nodes.clear()
+    out = nt.nodes.new("ShaderNodeOutputMaterial")
+    out.target = "ALL"
+    out.is_active_output = True
+    diffuse = nt.nodes.new("ShaderNodeBsdfDiffuse")
+    diffuse.inputs["Color"].default_value = (*base, 1.0)
+    diffuse.inputs["Roughness"].default_value = 0.0
+    if img_node is not None and img_node.image is not None:
+        tex = nt.nodes.new("ShaderNodeTexImage")
+        tex.image = img_node.image
+        tex.interpolation = img_node.interpolation
+        tex.extension = img_node.extension
+        tex.projection = img_node.projection
+        uv = nt.nodes.new("ShaderNodeUVMap")
+        uv.uv_map = image_uv_map(img_node) or ""
+        nt.links.new(uv.outputs["UV"], tex.inputs["Vector"])
+        nt.links.new(tex.outputs["Color"], diffuse.inputs["Color"])
+    shader_out = diffuse.outputs["BSDF"]
+    if max(emission) > 0:
+        em = nt.nodes.new("ShaderNodeEmission")
+        em.inputs["Color"].default_value = (*emission, 1.0)
+        em.inputs["Strength"].default_value = 1.0
+        add = nt.nodes.new("ShaderNodeAddShader")
+        nt.links.new(diffuse.outputs["BSDF"], add.inputs[0])
+        nt.links.new(em.outputs["Emission"], add.inputs[1])
+        shader_out = add.outputs["Shader"]
+    nt.links.new(shader_out, out.inputs["Surface"])
+    return m
+
+
+def _add_target(mat, image) -> None:
+    """Add an unconnected float Image Texture node holding ``image`` as the active node."""
+    nt = mat.node_tree
+    node = nt.nodes.new("ShaderNodeTexImage")
+    node.name = TARGET_NODE
+    node.image = image
+    node.interpolation = "Closest"
+    for n in nt.nodes:
+        n.select = False
+    node.select = True
+    nt.nodes.active = node
+
+
+def _configure_cycles(sc, samples, seed, threads, max_bounces) -> None:
+    sc.render.engine = "CYCLES"
+    cy = sc.cycles
+    cy.device = "CPU"
+    cy.samples = int(samples)
+    cy.use_adaptive_sampling = False
+    cy.use_denoising = False
+    cy.seed = int(seed)
+    cy.use_animated_seed = False
+    cy.sample_clamp_direct = 0.0  # no clamping: an unbiased reference
+    cy.sample_clamp_indirect = 0.0
+    if max_bounces is not None:
+        cy.max_bounces = int(max_bounces)
+        cy.diffuse_bounces = int(max_bounces)
+    r = sc.render
+    if threads is None:
+        r.threads_mode = "AUTO"
+    else:
+        r.threads_mode = "FIXED"
+        r.threads = max(1, min(int(threads), os.cpu_count() or 1, 1024))
+    b = r.bake
+    b.margin = 0
+    b.use_clear = True
+    b.use_selected_to_active = False
+    b.target = "IMAGE_TEXTURES"
+    b.use_pass_color = False
+
+
+def _read_image(img) -> np.ndarray:
+    w, h = (int(s) for s in img.size)
+    px = np.empty(w * h * 4, np.float32)
+    img.pixels.foreach_get(px)
+    return np.ascontiguousarray(px.reshape(h, w, 4)[::-1, :, :3])
