@@ -50,7 +50,7 @@ import xatlas
 
 from .errors import ChartError, InputError, SettingsError
 
-FORMAT = 1  # bump when the cached chart format or the unwrap policy changes
+FORMAT = 2  # bump when the cached chart format or the unwrap policy changes
 INPROCESS_MAX_TRIANGLES = 2000  # smaller objects are unwrapped in-process (a spawn costs ~0.3 s)
 MAX_TEXELS = 2 ** 28
 MAX_ATLASES = 64
@@ -222,6 +222,17 @@ def unwrap_object(positions: np.ndarray, triangles: np.ndarray, options: dict) -
         cen /= np.maximum(cnt, 1)[:, None]
         c = chart[live]
         uvm[live] = (uvm[live] - cen[c]) * s[c][:, None]
+        # charts side by side on a grid: the packer must never see two charts overlap
+        # (xatlas' UV-mesh import welds coincident UVs into one chart)
+        lo = np.full((n, 2), np.inf)
+        hi = np.full((n, 2), -np.inf)
+        np.minimum.at(lo, c, uvm[live])
+        np.maximum.at(hi, c, uvm[live])
+        ok = np.isfinite(lo).all(1)
+        step = float((hi - lo)[ok].max()) * 1.25 + 1e-3 if ok.any() else 1.0
+        k = int(np.ceil(np.sqrt(n)))
+        cell = np.stack([np.arange(n) % k, np.arange(n) // k], 1) * step
+        uvm[live] += (cell - np.where(ok[:, None], lo, 0.0))[c]
     return {"idx": idx, "xref": xref.astype(np.int32), "uv": uvm.astype(np.float32),
             "chart": chart}
 
@@ -484,6 +495,8 @@ def build_atlas(scene, *, texels_per_unit: float | None = None, max_size: int = 
             _check(bool((at[used] != _NO_CHART).all()), "xatlas dropped a packed face")
             _check(bool(np.isfinite(uv[used]).all() and (uv[used] >= 0).all()
                         and (uv[used] <= 1).all()), "packed UVs outside the atlas")
+            _check(len(np.unique(ch[used])) == len(np.unique(
+                charts[i]["chart"][idx_in[:, 0]])), "packing merged or split charts")
             ta = at[idx].astype(np.int64)
             _check(bool((ta == ta[:, :1]).all()), "a packed chart spans two atlases")
         except ChartError as e:
