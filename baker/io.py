@@ -18,6 +18,12 @@ import numpy as np
 from .errors import InputError, OutputError
 
 
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
 @contextlib.contextmanager
 def atomic_path(path: str | Path):
     """Yield a temporary file name beside ``path``; rename it over ``path`` on success only."""
@@ -25,6 +31,7 @@ def atomic_path(path: str | Path):
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     os.close(fd)
+    os.chmod(tmp, 0o666 & ~_umask())
     try:
         yield Path(tmp)
         os.replace(tmp, path)
@@ -45,6 +52,7 @@ def staged_directory(target: str | Path):
     try:
         target.parent.mkdir(parents=True, exist_ok=True)
         stage = Path(tempfile.mkdtemp(prefix=f".{target.name}.", suffix=".staging", dir=target.parent))
+        os.chmod(stage, 0o777 & ~_umask())
     except OSError as e:
         raise OutputError(f"cannot create the output folder ({e.strerror})", subject=f'path "{target}"',
                           fix="choose a writable --out", code="E-OUT-NOT-WRITABLE") from None

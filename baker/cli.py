@@ -1,0 +1,111 @@
+"""``baker`` command line.
+
+    baker bake [INPUT] [--out DIR] [--texels-per-unit F] [--max-size N] [--samples N]
+               [--bounces N] [--seed N] [--threads N] [--method path|radiosity] [--keep-uvs]
+               [--quiet] [--debug]
+
+Errors print one line, ``baker: error[CODE]: subject: message; fix``, and exit non-zero
+(2 for bad input or settings, 130 when cancelled with Ctrl-C); ``--debug`` adds the traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+from .errors import BakeError, Cancelled
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="baker", description="Lightmap baker and validator for Blender scenes.")
+    p.add_argument("--version", action="version", version=f"baker {__import__('baker').__version__}")
+    sub = p.add_subparsers(dest="command", required=True)
+    b = sub.add_parser("bake", help="bake lightmaps for a .blend or .obj scene")
+    b.add_argument("input", nargs="?", help=".blend, .obj or .npz scene (default: the bundled Cornell box)")
+    b.add_argument("--out", help="output folder (default: baked/<input stem>/)")
+    b.add_argument("--texels-per-unit", type=float, default=None,
+                   help="texels per metre (default: about 256x256 texels for the whole scene)")
+    b.add_argument("--max-size", type=int, default=2048, help="largest atlas side in texels (default 2048)")
+    b.add_argument("--samples", type=int, default=64, help="paths per texel (default 64)")
+    b.add_argument("--bounces", type=int, default=8, help="indirect bounces, 0 = direct only (default 8)")
+    b.add_argument("--seed", type=int, default=0)
+    b.add_argument("--threads", type=int, default=None, help="ray-query threads (default: all cores)")
+    b.add_argument("--method", choices=("path", "radiosity"), default="path")
+    b.add_argument("--keep-uvs", action="store_true", help="use the existing LightmapUV layer as is")
+    b.add_argument("--quiet", action="store_true", help="no progress bar, no summary")
+    b.add_argument("--debug", action="store_true", help="show tracebacks")
+    return p
+
+
+class _Progress:
+    """A tqdm bar on a terminal; nothing otherwise."""
+
+    def __init__(self, enabled: bool):
+        self.bar = None
+        self.enabled = enabled and sys.stderr.isatty()
+        self.stage = None
+
+    def __call__(self, stage: str, frac: float) -> None:
+        if not self.enabled:
+            return
+        from tqdm import tqdm
+
+        if stage != self.stage:
+            if self.bar is not None:
+                self.bar.close()
+            self.stage = stage
+            self.bar = tqdm(total=1000, desc=f"{stage:>6}", unit="‰", leave=False,
+                            bar_format="{desc} {bar} {percentage:3.0f}% {elapsed}<{remaining}")
+        self.bar.n = int(min(max(frac, 0.0), 1.0) * 1000)
+        self.bar.refresh()
+
+    def close(self):
+        if self.bar is not None:
+            self.bar.close()
+
+
+def _bake(args) -> int:
+    from .pipeline import bake, bundled_scene
+
+    source = args.input if args.input is not None else bundled_scene()
+    progress = _Progress(not args.quiet)
+    try:
+        result = bake(source, out=args.out, progress=progress, texels_per_unit=args.texels_per_unit,
+                      max_size=args.max_size, samples=args.samples, bounces=args.bounces,
+                      seed=args.seed, threads=args.threads, method=args.method, keep_uvs=args.keep_uvs)
+    finally:
+        progress.close()
+    if not args.quiet:
+        s = result.stats
+        for w in result.manifest.get("warnings", []):
+            print(f"baker: warning: {w}", file=sys.stderr)
+        sizes = ", ".join(f"{a['width']}x{a['height']}" for a in result.manifest["atlases"])
+        print(f"baked {Path(str(source)).name}: {len(result.lightmaps)} atlas(es) {sizes}, "
+              f"{s['texels']} texels x {s['samples']} samples, {s['rays'] / 1e6:.1f} M rays "
+              f"in {s['seconds']:.1f} s -> {result.out_dir}/")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    try:
+        if args.command == "bake":
+            return _bake(args)
+    except BakeError as e:
+        if getattr(args, "debug", False):
+            raise
+        print(f"baker: {e.one_line()}", file=sys.stderr)
+        return e.exit_status
+    except KeyboardInterrupt:
+        if getattr(args, "debug", False):
+            raise
+        print(f"baker: {Cancelled('interrupted (Ctrl-C)', fix='earlier outputs are unchanged').one_line()}",
+              file=sys.stderr)
+        return 130
+    return 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

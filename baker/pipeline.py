@@ -1,0 +1,301 @@
+"""The bake, stage by stage: load -> charts -> texels -> integrate -> post -> write.
+
+`bake` is the Python API behind ``baker bake``. Outputs are assembled in a staging folder
+beside the target and moved into place whole, so a failed or cancelled bake leaves the
+previous output exactly as it was.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from . import __version__
+from .errors import BakeError, InputError, SettingsError
+from .scene import Scene
+
+QUANTITY = "incident diffuse lighting E/pi, linear Rec.709 (outgoing radiance = albedo x texel)"
+UV_LAYER = "LightmapUV"
+BUNDLED = Path(__file__).parent / "data"
+PATH_SAMPLES_MAX = 1 << 20
+
+
+@dataclass(frozen=True)
+class BakeSettings:
+    """Every setting of a bake (the manifest records them)."""
+
+    texels_per_unit: float | None = None  # None: about 256^2 texels for the whole scene
+    max_size: int = 2048
+    padding: int = 2
+    samples: int = 64
+    bounces: int = 8
+    seed: int = 0
+    threads: int | None = None
+    method: str = "path"
+    keep_uvs: bool = False
+    leak_guard: bool = True
+    dilate: int = 4  # rings of gutter texels filled after the bake
+
+    def check(self) -> "BakeSettings":
+        def bad(name, msg, fix, code="E-SETTINGS"):
+            raise SettingsError(msg, subject=name, fix=fix, code=code)
+
+        if self.texels_per_unit is not None and not (np.isfinite(self.texels_per_unit)
+                                                     and self.texels_per_unit > 0):
+            bad("texels_per_unit", f"must be a positive number, got {self.texels_per_unit}",
+                "use e.g. --texels-per-unit 32", "E-TEXEL-DENSITY")
+        if not 1 <= int(self.samples) <= PATH_SAMPLES_MAX:
+            bad("samples", f"must be between 1 and {PATH_SAMPLES_MAX}, got {self.samples}",
+                "use e.g. --samples 64", "E-SAMPLES")
+        if not 0 <= int(self.bounces) <= 1024:
+            bad("bounces", f"must be between 0 and 1024, got {self.bounces}",
+                "use e.g. --bounces 8", "E-BOUNCES")
+        if not 16 <= int(self.max_size) <= 16384:
+            bad("max_size", f"must be between 16 and 16384, got {self.max_size}",
+                "use e.g. --max-size 2048", "E-ATLAS-SIZE")
+        if self.threads is not None and int(self.threads) < 1:
+            bad("threads", f"must be at least 1, got {self.threads}", "omit it to use all cores",
+                "E-THREADS")
+        if self.method not in ("path", "radiosity"):
+            bad("method", f"unknown method {self.method!r}", "use path or radiosity", "E-METHOD")
+        if self.method == "radiosity":
+            bad("method", "the radiosity solver is not available in this version",
+                "use --method path", "E-METHOD")
+        return self
+
+
+@dataclass
+class BakeResult:
+    """What a bake produced. ``lightmaps``: (H,W,3) float32 per atlas (row 0 = top)."""
+
+    out_dir: Path | None
+    scene: Scene
+    atlas: object
+    lightmaps: list[np.ndarray]
+    manifest: dict
+    texels: list = field(default_factory=list)
+    films: list = field(default_factory=list)
+
+    @property
+    def stats(self) -> dict:
+        return self.manifest["stats"]
+
+
+def bundled_scene() -> Path:
+    """The default input: the Cornell box (.blend when bpy is available, else the OBJ)."""
+    blend = Path(__file__).resolve().parents[1] / "blend_files" / "cornell_box.blend"
+    try:
+        import bpy  # noqa: F401
+        if blend.is_file():
+            return blend
+    except ImportError:
+        pass
+    return BUNDLED / "CornellBox-Original.obj"
+
+
+def load_scene(source) -> Scene:
+    """A Scene from a path (.blend, .obj, .npz bundle) or a Scene."""
+    from .scene import load, validate
+
+    if isinstance(source, Scene):
+        return validate(source)
+    path = Path(source)
+    if not path.exists():
+        raise InputError("file not found", subject=f'file "{path}"', fix="check the path",
+                         code="E-NO-FILE")
+    if path.is_dir():
+        raise InputError("is a folder, not a scene file", subject=f'path "{path}"',
+                         fix="give a .blend or .obj file", code="E-NOT-A-FILE")
+    suffix = path.suffix.lower()
+    if suffix == ".obj":
+        from .obj import load_obj
+
+        return load_obj(path)
+    if suffix == ".npz":
+        return validate(load(path))
+    if suffix == ".blend":
+        from .blender.extract import load_blend
+
+        return validate(load_blend(path))
+    raise InputError(f"unsupported file type {suffix or '(none)'}", subject=f'file "{path}"',
+                     fix="give a .blend, .obj or .npz scene", code="E-FILE-TYPE")
+
+
+def default_out_dir(source) -> Path:
+    stem = Path(source).stem if not isinstance(source, Scene) else "scene"
+    return Path("baked") / stem
+
+
+def _emitters(scene: Scene, env) -> list[dict]:
+    out = [{"name": l.name, "kind": "light", "type": l.type} for l in scene.lights]
+    used = set(np.unique(scene.tri_material).tolist())
+    out += [{"name": m.name, "kind": "material"} for i, m in enumerate(scene.materials)
+            if m.is_emissive and i in used]
+    if not env.black:
+        out.append({"name": "World", "kind": "world"})
+    return out
+
+
+def bake(source=None, *, out: str | Path | None = None, write: bool = True,
+         progress: Callable[[str, float], None] | None = None,
+         cancel: Callable[[], bool] | None = None, **settings) -> BakeResult:
+    """Bake lightmaps.
+
+    source:   .blend / .obj / .npz path or a Scene (None: the bundled Cornell box)
+    out:      output folder (default ``baked/<input stem>/``); ``write=False`` writes nothing
+    progress: ``progress(stage, fraction)`` callback; cancel: returns True to stop
+    settings: fields of `BakeSettings`
+    """
+    from .accel import Accel
+    from .charts import build_atlas
+    from .envmap import Environment
+    from .integrators.path import PathIntegrator, PathSettings, SurfacePoints
+    from .lights import LightSampler
+    from .post import dilate
+    from .raster import leak_guard, rasterize, sample_points
+
+    t0 = time.perf_counter()
+    unknown = set(settings) - {f.name for f in dataclasses.fields(BakeSettings)}
+    if unknown:
+        raise SettingsError(f"unknown setting(s) {sorted(unknown)}", subject="bake",
+                            code="E-SETTINGS")
+    cfg = BakeSettings(**settings).check()
+    if source is None:
+        source = bundled_scene()
+    out_dir = Path(out) if out is not None else default_out_dir(source)
+    if write:
+        _check_out_dir(out_dir)
+    say = progress or (lambda stage, frac: None)
+
+    say("load", 0.0)
+    scene = load_scene(source)
+    say("charts", 0.0)
+    atlas = build_atlas(scene, texels_per_unit=cfg.texels_per_unit, max_size=cfg.max_size,
+                        padding=cfg.padding, keep_uvs=cfg.keep_uvs)
+    scene = scene.with_lightmap_uvs(atlas.uvs, atlas.object_atlas)
+    accel = Accel(scene.positions, scene.triangles, threads=cfg.threads)
+    try:
+        env = Environment(scene)
+        lights = LightSampler(scene)
+        warnings = []
+        if lights.empty and env.black:
+            warnings.append("the scene has no light (no lights, emissive materials or world): "
+                            "the lightmaps are black")
+        integ = PathIntegrator(scene, accel, lights, env)
+        texel_sets = [rasterize(scene, atlas, i) for i in range(atlas.count)]
+        if cfg.leak_guard:
+            texel_sets = [leak_guard(scene, accel, tx) for tx in texel_sets]
+        total = sum(int(tx.valid.sum()) for tx in texel_sets) * cfg.samples
+        done = [0]
+        images, films = [], []
+        ps = PathSettings(samples=cfg.samples, bounces=cfg.bounces, seed=cfg.seed)
+        for i, tx in enumerate(texel_sets):
+            idx = np.flatnonzero(tx.valid)
+            keys = (np.int64(i) << np.int64(32)) + tx.pixel[idx].astype(np.int64)
+
+            def points(t, jitter, tx=tx, idx=idx):
+                rows = idx[t]
+                pos, nrm, _ = sample_points(scene, atlas, _take(tx, rows), jitter)
+                pos = np.asarray(pos, np.float64)
+                moved = tx.moved[rows]
+                if moved.any():  # the leak guard's point: jittering would put it back inside
+                    pos[moved] = tx.position[rows[moved]]
+                ng = tx.geo_normal[rows].astype(np.float64)
+                return SurfacePoints(pos, np.asarray(nrm, np.float64), ng)
+
+            def tick(n):
+                done[0] += n
+                say("bake", done[0] / max(total, 1))
+
+            film = integ.render(len(idx), keys, points, ps, progress=tick, cancel=cancel)
+            w, h = tx.width, tx.height
+            img = np.zeros((h * w, 3), np.float32)
+            img[tx.pixel[idx]] = film.mean()
+            filled = np.zeros(h * w, bool)
+            filled[tx.pixel[idx]] = True
+            img, filled = img.reshape(h, w, 3), filled.reshape(h, w)
+            if cfg.dilate:
+                img, _ = dilate(img, filled, cfg.dilate)
+            images.append(img)
+            films.append(film)
+        seconds = time.perf_counter() - t0
+        manifest = _manifest(source, scene, atlas, cfg, env, seconds, integ.rays + 0,
+                             sum(int(t.valid.sum()) for t in texel_sets), warnings)
+    finally:
+        accel.close()
+    result = BakeResult(out_dir if write else None, scene, atlas, images, manifest, texel_sets, films)
+    if write:
+        say("write", 0.0)
+        write_outputs(result, source)
+        result.manifest["stats"]["seconds"] = round(time.perf_counter() - t0, 3)
+    return result
+
+
+def _take(tx, idx):
+    """Texels restricted to rows ``idx``."""
+    kw = {}
+    for f in dataclasses.fields(tx):
+        v = getattr(tx, f.name)
+        kw[f.name] = v[idx] if isinstance(v, np.ndarray) else v
+    return dataclasses.replace(tx, **kw)
+
+
+def _check_out_dir(out_dir: Path) -> None:
+    from .errors import OutputError
+
+    if out_dir.exists() and not out_dir.is_dir():
+        raise OutputError("the output path exists and is not a folder", subject=f'path "{out_dir}"',
+                          fix="choose another --out or remove the file", code="E-OUT-NOT-DIR")
+    probe = out_dir if out_dir.exists() else next((p for p in out_dir.parents if p.exists()), Path("."))
+    import os
+
+    if not os.access(probe, os.W_OK):
+        raise OutputError("the output folder is not writable", subject=f'path "{out_dir}"',
+                          fix="choose a writable --out", code="E-OUT-NOT-WRITABLE")
+
+
+def _manifest(source, scene, atlas, cfg, env, seconds, rays, texels, warnings) -> dict:
+    is_blend = not isinstance(source, Scene) and Path(source).suffix.lower() == ".blend"
+    return {
+        "format": "baker-lightmaps",
+        "version": 1,
+        "baker": __version__,
+        "quantity": QUANTITY,
+        "uv_layer": UV_LAYER,
+        "blend": "lightmapped.blend" if is_blend else None,
+        "scene": "scene.npz",
+        "source": str(source) if not isinstance(source, Scene) else scene.source,
+        "atlases": [{"index": i, "file": f"lightmap_{i:02d}.exr", "preview": f"lightmap_{i:02d}.png",
+                     "width": w, "height": h} for i, (w, h) in enumerate(atlas.sizes)],
+        "objects": [{"name": o.name, "atlas": int(atlas.object_atlas[i])}
+                    for i, o in enumerate(scene.objects) if o.bake],
+        "emitters": _emitters(scene, env),
+        "settings": {k: v for k, v in dataclasses.asdict(cfg).items()},
+        "stats": {"seconds": round(seconds, 3), "rays": int(rays), "texels": int(texels),
+                  "samples": int(cfg.samples)},
+        "warnings": warnings,
+    }
+
+
+def write_outputs(result: BakeResult, source) -> None:
+    """Write every output into a staging folder, then swap it in place of ``out_dir``."""
+    from .io import preview, staged_directory, write_exr, write_json, write_png
+    from .scene import save
+
+    with staged_directory(result.out_dir) as stage:
+        for a, img in zip(result.manifest["atlases"], result.lightmaps):
+            write_exr(stage / a["file"], img)
+            write_png(stage / a["preview"], preview(img))
+        save(result.scene, stage / "scene.npz")
+        if result.manifest["blend"]:
+            from .blender.writeback import write_lightmapped_blend
+
+            write_lightmapped_blend(source, stage / result.manifest["blend"], result.scene,
+                                    result.atlas.uvs, result.atlas.object_atlas)
+        write_json(stage / "manifest.json", result.manifest)

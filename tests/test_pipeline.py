@@ -1,0 +1,150 @@
+"""The whole bake from a scene to files: outputs, conventions, analytic direct light, errors."""
+
+import json
+
+import numpy as np
+import pytest
+
+import baker
+from baker.errors import BakeError, InputError, SettingsError, OutputError
+from baker.io import read_exr
+from baker.scene import Light, Material, from_objects
+
+from _scenes import mat4, quad
+from conftest import CORNELL_OBJ
+
+P = 1000.0
+
+
+def point_over_plane(h=1.0):
+    return from_objects([quad("plane", (0, 0, 0), 1.0)], [Material("grey")],
+                        lights=(Light("bulb", "POINT", (1, 1, 1), P, mat4([0.3, -0.2, h])),))
+
+
+def test_point_light_over_plane_pipeline(tmp_path):
+    """E = I cos(theta) / d^2 at every texel (I = P / 4 pi), through charts, raster and files."""
+    res = baker.bake(point_over_plane(), out=tmp_path / "o", samples=16, bounces=0,
+                     texels_per_unit=32)
+    tx = res.texels[0]
+    img = read_exr(tmp_path / "o" / "lightmap_00.exr")
+    assert np.array_equal(img, res.lightmaps[0])
+    val = img.reshape(-1, 3)[tx.pixel]
+    # the jittered texel is an average over its footprint; compare to the centre value
+    inside = tx.center_inside & (tx.coverage > 0.999)
+    d = tx.position.astype(np.float64) - [0.3, -0.2, 1.0]
+    dist = np.linalg.norm(d, axis=1)
+    expected = P / (4 * np.pi) * (1.0 / dist) / dist ** 2 / np.pi
+    rel = val[inside, 0] / expected[inside] - 1
+    # 16 jittered points per texel: the within-texel gradient leaves < 1 % noise, no bias
+    assert np.abs(rel).max() < 1e-2
+    assert abs(rel.mean()) < 3e-4
+    assert inside.sum() > 0.8 * len(tx)
+
+
+def test_outputs_and_manifest(tmp_path):
+    out = tmp_path / "cb"
+    res = baker.bake(CORNELL_OBJ, out=out, samples=2, bounces=1)
+    m = json.loads((out / "manifest.json").read_text())
+    assert m["format"] == "baker-lightmaps" and m["version"] == 1
+    assert m["uv_layer"] == "LightmapUV" and m["blend"] is None
+    assert [o["name"] for o in m["objects"]][:2] == ["floor", "ceiling"]
+    assert {"name": "light", "kind": "material"} in m["emitters"]
+    a = m["atlases"][0]
+    assert (out / a["file"]).is_file() and (out / a["preview"]).is_file()
+    img = read_exr(out / a["file"])
+    assert img.shape == (a["height"], a["width"], 3) and img.dtype == np.float32
+    for k in ("seconds", "rays", "texels", "samples"):
+        assert k in m["stats"]
+    assert m["stats"]["rays"] > 0 and m["stats"]["texels"] == int(res.texels[0].valid.sum())
+    assert m["settings"]["samples"] == 2
+    # the scene bundle carries the lightmap UVs
+    sc = baker.scene.load(out / "scene.npz")
+    assert np.array_equal(sc.lightmap_uvs, res.atlas.uvs)
+
+
+def test_first_scanline_is_the_top(tmp_path):
+    """A light only over the plane's +y half: the bright texels are where v is large, which
+    must be the first rows of the EXR (v = 1 is row 0)."""
+    sc = from_objects([quad("plane", (0, 0, 0), 1.0)], [Material("grey")],
+                      lights=(Light("sun", "SUN", (1, 1, 1), 1.0, mat4([0, 0, 1])),))
+    res = baker.bake(sc, out=tmp_path / "o", samples=1, bounces=0, texels_per_unit=16)
+    tx = res.texels[0]
+    tri = tx.triangle
+    v_of_texel = res.atlas.uvs[tri, :, 1].mean(1)
+    # texel row y covers v in [1 - (y+1)/H, 1 - y/H]
+    uv = res.atlas.uvs[tri]
+    vmin, vmax = uv[..., 1].min(1), uv[..., 1].max(1)
+    row_v = 1.0 - (tx.y + 0.5) / tx.height
+    ok = tx.center_inside
+    assert np.all(row_v[ok] >= vmin[ok] - 1e-6) and np.all(row_v[ok] <= vmax[ok] + 1e-6)
+    assert v_of_texel.size
+
+
+def test_deterministic_across_threads(tmp_path):
+    a = baker.bake(CORNELL_OBJ, write=False, samples=4, bounces=2, threads=1)
+    b = baker.bake(CORNELL_OBJ, write=False, samples=4, bounces=2, threads=2)
+    assert np.array_equal(a.lightmaps[0], b.lightmaps[0])
+    c = baker.bake(CORNELL_OBJ, write=False, samples=4, bounces=2, seed=1)
+    assert not np.array_equal(a.lightmaps[0], c.lightmaps[0])
+
+
+def test_no_light_warns_and_bakes_black(tmp_path):
+    sc = from_objects([quad("plane", (0, 0, 0), 1.0)], [Material("grey")])
+    res = baker.bake(sc, out=tmp_path / "o", samples=1)
+    assert res.manifest["warnings"] and "no light" in res.manifest["warnings"][0]
+    assert not res.lightmaps[0].any()
+
+
+@pytest.mark.parametrize("settings,code", [
+    ({"texels_per_unit": 0}, "E-TEXEL-DENSITY"),
+    ({"texels_per_unit": -3}, "E-TEXEL-DENSITY"),
+    ({"texels_per_unit": float("nan")}, "E-TEXEL-DENSITY"),
+    ({"texels_per_unit": 1e7}, "E-ATLAS-TOO-BIG"),
+    ({"samples": -1}, "E-SAMPLES"),
+    ({"samples": 0}, "E-SAMPLES"),
+    ({"bounces": -2}, "E-BOUNCES"),
+    ({"threads": 0}, "E-THREADS"),
+])
+def test_bad_settings(tmp_path, settings, code):
+    with pytest.raises(SettingsError) as e:
+        baker.bake(CORNELL_OBJ, out=tmp_path / "o", **settings)
+    assert e.value.code == code
+    assert not (tmp_path / "o").exists()
+
+
+def test_failed_bake_keeps_previous_output(tmp_path):
+    out = tmp_path / "o"
+    baker.bake(CORNELL_OBJ, out=out, samples=1, bounces=0)
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+
+    calls = [0]
+
+    def cancel():
+        calls[0] += 1
+        return calls[0] > 1
+
+    with pytest.raises(BakeError) as e:
+        baker.bake(CORNELL_OBJ, out=out, samples=64, cancel=cancel)
+    assert e.value.code == "E-CANCELLED"
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before
+    assert [p.name for p in tmp_path.iterdir()] == ["o"]  # no staging folder left behind
+
+
+def test_output_path_is_a_file(tmp_path):
+    f = tmp_path / "file"
+    f.write_text("x")
+    with pytest.raises(OutputError) as e:
+        baker.bake(CORNELL_OBJ, out=f, samples=1)
+    assert e.value.code == "E-OUT-NOT-DIR"
+    assert f.read_text() == "x"
+
+
+def test_bad_inputs(tmp_path):
+    with pytest.raises(InputError) as e:
+        baker.bake(tmp_path / "nope.blend", out=tmp_path / "o")
+    assert e.value.code == "E-NO-FILE"
+    t = tmp_path / "scene.txt"
+    t.write_text("hello")
+    with pytest.raises(InputError) as e:
+        baker.bake(t, out=tmp_path / "o")
+    assert e.value.code == "E-FILE-TYPE"
