@@ -103,3 +103,25 @@ def test_emitter_and_two_atlases(tmp_path):
     floor2, emitter2 = bake_diffuse(out, [(16, 16), (8, 8)], samples=16, seed=3)
     assert floor2.mean() > floor.mean()  # + light bounced back by the emitter's diffuse side
     assert 0 < emitter2.mean() < 0.5 * floor.mean()
+
+
+def test_unnormalised_area_light_matches_extraction(tmp_path):
+    # Cycles with Normalize off: the same texel as a normalised light of power x area, which
+    # is what the extractor reports.
+    import bpy
+
+    values = []
+    for normalize in (True, False):
+        src = build_point_light_plane(tmp_path / f"a{normalize}.blend")
+        L = bpy.data.lights["Point"]
+        L.type = "AREA"
+        L = bpy.data.lights["Point"]
+        L.size, L.normalize = 0.5, normalize
+        bpy.ops.wm.save_as_mainfile(filepath=str(src))
+        s = load_blend(src)
+        write_lightmapped_blend(src, tmp_path / "lm.blend", s, s.corner_uvs, {"Plane": 0})
+        (img,) = bake_diffuse(tmp_path / "lm.blend", [(8, 8)], indirect=False, samples=16)
+        values.append((img[3:5, 3:5].mean(), s.lights[0].power))
+    (t1, p1), (t0, p0) = values
+    assert p0 == pytest.approx(p1 * 0.25)
+    assert t0 / t1 == pytest.approx(p0 / p1, rel=0.02)

@@ -234,3 +234,37 @@ def test_import_does_not_load_bpy():
     code = ("import sys, baker, baker.blender.extract, baker.blender.writeback, "
             "baker.blender.cycles; assert 'bpy' not in sys.modules")
     subprocess.run([sys.executable, "-c", code], check=True)
+
+
+def test_light_exposure_normalize_temperature(tmp_path):
+    import bpy
+
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    bpy.ops.mesh.primitive_plane_add()
+    specs = {
+        "exp": ("POINT", dict(energy=10.0, exposure=1.5, shadow_soft_size=0.1)),
+        "area_raw": ("AREA", dict(energy=10.0, shape="RECTANGLE", size=0.5, size_y=2.0,
+                                  normalize=False)),
+        "sun_raw": ("SUN", dict(energy=2.0, angle=0.5, normalize=False)),
+        "warm": ("SPOT", dict(energy=5.0, use_temperature=True, temperature=3000.0,
+                              color=(1.0, 0.5, 1.0))),
+        "bad": ("POINT", dict(energy=5.0, shadow_soft_size=0.3, normalize=False)),
+    }
+    for name, (kind, props) in specs.items():
+        data = bpy.data.lights.new(name, kind)
+        for k, v in props.items():
+            setattr(data, k, v)
+        bpy.context.scene.collection.objects.link(bpy.data.objects.new(name, data))
+    temp = tuple(bpy.data.lights["warm"].temperature_color)
+    bpy.ops.wm.save_as_mainfile(filepath=str(tmp_path / "l.blend"))
+    with pytest.raises(InputError) as e:  # point light, Normalize off, radius > 0
+        load_blend(tmp_path / "l.blend")
+    assert e.value.code == "E-BAD-LIGHT" and e.value.subject == 'light "bad"'
+    bpy.data.objects.remove(bpy.data.objects["bad"])
+    bpy.ops.wm.save_as_mainfile(filepath=str(tmp_path / "l.blend"))
+    L = {l.name: l for l in load_blend(tmp_path / "l.blend").lights}
+    assert L["exp"].power == pytest.approx(10.0 * 2 ** 1.5)
+    assert L["area_raw"].power == pytest.approx(10.0 * 0.5 * 2.0)  # energy per m^2
+    assert L["sun_raw"].power == pytest.approx(2.0 * math.pi * math.sin(0.25) ** 2)
+    np.testing.assert_allclose(L["warm"].color, np.array(temp) * (1.0, 0.5, 1.0), rtol=1e-6)
+    assert temp[0] > temp[2]  # 3000 K is reddish

@@ -526,7 +526,13 @@ def _light(ob) -> Light:
         color = tuple(c * t for c, t in zip(color, _rgb(L.temperature_color)))
     power = float(L.energy) * 2.0 ** float(getattr(L, "exposure", 0.0))
     kw = {}
+    normalize = bool(getattr(L, "normalize", True))
     if L.type in ("POINT", "SPOT"):
+        if not normalize and L.shadow_soft_size > 0:
+            # Measured with Cycles 4.5: not a simple area factor; Light has no field for it.
+            raise InputError("lights with Normalize off and a radius are not supported",
+                             subject=f'light "{ob.name}"', fix="turn on the light's Normalize",
+                             code="E-BAD-LIGHT")
         kw["radius"] = float(L.shadow_soft_size)
         kw["soft_falloff"] = bool(getattr(L, "use_soft_falloff", True))
         if L.type == "SPOT":
@@ -534,6 +540,10 @@ def _light(ob) -> Light:
             kw["spot_blend"] = float(L.spot_blend)
     elif L.type == "SUN":
         kw["angle"] = float(L.angle)
+        if not normalize and L.angle > 0:
+            # Un-normalised sun: strength is radiance-like; irradiance = S pi sin^2(angle/2)
+            # (measured with Cycles 4.5: 0.1923 for angle 0.5).
+            power *= math.pi * math.sin(0.5 * float(L.angle)) ** 2
     elif L.type == "AREA":
         shape = L.shape
         sx, sy = float(scale[0]), float(scale[1])
@@ -543,8 +553,9 @@ def _light(ob) -> Light:
             shape = "RECTANGLE"
         elif shape == "DISK" and not math.isclose(size, size_y, rel_tol=1e-6):
             shape = "ELLIPSE"
-        if not getattr(L, "normalize", True):
-            # Un-normalised: energy is per unit area (Cycles skips the 1/area factor).
+        if not normalize:
+            # Un-normalised: energy is per unit area (Cycles skips the 1/area factor;
+            # measured with Cycles 4.5: exactly x area for a square).
             area = size * size_y * (math.pi / 4 if shape in ("DISK", "ELLIPSE") else 1.0)
             power *= area
         kw.update(shape=shape, size=size, size_y=size_y, spread=float(L.spread))

@@ -93,8 +93,7 @@ def write_lightmapped_blend(src_blend: str | Path, out_path: str | Path, scene: 
         new_me = built[info.name]
         if ob.type == "MESH":
             old = ob.data
-            ob.modifiers.clear()  # applied already; clear first (bevel on the new mesh can crash)
-            ob.shape_key_clear() if old.shape_keys is not None and old.users == 1 else None
+            ob.modifiers.clear()  # already applied in new_me
             ob.data = new_me
             if old.users == 0:
                 bpy.data.meshes.remove(old)
