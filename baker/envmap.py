@@ -1,8 +1,14 @@
-"""The world: a constant colour or a lat-long environment map, times strength.
+"""The world: a constant colour or a lat-long environment map, times strength, with
+importance sampling.
 
-Directions map to the map as Blender's Environment Texture does (equirectangular): the
-horizontal coordinate runs with -atan2(y, x), the vertical with the elevation, zenith at the top
-row. The Mapping node's Euler XYZ rotation rotates the lookup vector.
+Directions map to the image as Blender's Environment Texture does (equirectangular):
+``u = (atan2(y, x) - pi) / (-2 pi)``, ``v = 0.5 + asin(z) / pi`` (zenith at the top row, v = 1;
+image row 0 is the top). The Mapping node's Euler XYZ rotation R rotates the texture
+coordinate: the map is looked up at R^-1 d.
+
+Sampling: a 2D piecewise-constant distribution over the pixels, weighted by luminance x sin(theta)
+(the solid angle of a row), inverted with cumulative tables and binary search; a direction's
+solid-angle pdf is p(u, v) / (2 pi^2 sin(theta)).
 """
 
 from __future__ import annotations
@@ -10,8 +16,11 @@ from __future__ import annotations
 import numpy as np
 
 from .errors import InputError
+from .sampling import sample_uniform_sphere, uniform_sphere_pdf
 from .scene import Scene
 from .shading import bilinear
+
+LUMA = np.array([0.2126, 0.7152, 0.0722])
 
 
 def euler_xyz_matrix(rot: tuple[float, float, float]) -> np.ndarray:
@@ -25,38 +34,137 @@ def euler_xyz_matrix(rot: tuple[float, float, float]) -> np.ndarray:
 
 
 def direction_to_uv(d: np.ndarray) -> np.ndarray:
-    """(N,3) unit directions -> (N,2) equirectangular UV (v = 1 at the zenith)."""
+    """(N,3) unit directions -> (N,2) equirectangular UV in [0,1]^2 (v = 1 at the zenith)."""
     u = (np.arctan2(d[:, 1], d[:, 0]) - np.pi) / (-2.0 * np.pi)
     v = 0.5 + np.arcsin(np.clip(d[:, 2], -1.0, 1.0)) / np.pi
-    return np.column_stack([u, v])
+    return np.column_stack([np.clip(u, 0.0, 1.0), np.clip(v, 0.0, 1.0)])
+
+
+def uv_to_direction(uv: np.ndarray) -> np.ndarray:
+    """Inverse of `direction_to_uv`."""
+    phi = np.pi - 2.0 * np.pi * uv[:, 0]
+    elev = (uv[:, 1] - 0.5) * np.pi
+    c = np.cos(elev)
+    return np.column_stack([c * np.cos(phi), c * np.sin(phi), np.sin(elev)])
+
+
+def check_map(img: np.ndarray, what: str = "environment map") -> np.ndarray:
+    img = np.asarray(img)
+    if img.ndim != 3 or img.shape[2] != 3 or img.shape[0] < 1 or img.shape[1] < 1:
+        raise InputError(f"{what} has shape {img.shape}, expected (H, W, 3)", subject="world",
+                         fix="use an RGB lat-long image", code="E-BAD-ENVMAP")
+    if not np.isfinite(img).all():
+        n = int((~np.isfinite(img)).any(axis=2).sum())
+        raise InputError(f"{what} has {n} NaN or infinite pixel(s)", subject="world",
+                         fix="fix or replace the image", code="E-NAN-ENVMAP")
+    if (img < 0).any():
+        raise InputError(f"{what} has negative pixels", subject="world",
+                         fix="clamp the image to >= 0", code="E-NEGATIVE-ENVMAP")
+    return img
+
+
+class Distribution2D:
+    """Piecewise-constant density on [0,1]^2 over an (H, W) grid of non-negative weights,
+    row 0 at v = 1 (the top), as images are stored.
+
+    sample(u (N,2)) -> (uv (N,2), pdf (N,)); pdf(uv) -> (N,), densities w.r.t. du dv.
+    """
+
+    def __init__(self, weights: np.ndarray):
+        w = np.asarray(weights, np.float64)
+        self.h, self.w = w.shape
+        row_sum = w.sum(axis=1)
+        self.total = float(row_sum.sum())
+        self.empty = not self.total > 0
+        if self.empty:
+            return
+        self.func = w / (self.total / (self.h * self.w))  # mean 1 -> pdf on [0,1]^2
+        self.marginal_cdf = np.concatenate([[0.0], np.cumsum(row_sum)]) / self.total
+        safe = np.where(row_sum > 0, row_sum, 1.0)
+        self.cond_cdf = np.concatenate([np.zeros((self.h, 1)), np.cumsum(w, axis=1)], axis=1) / safe[:, None]
+
+    @staticmethod
+    def _invert(cdf: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """cdf (K+1,) or per-row (N, K+1); returns (bin, continuous offset in [0,1))."""
+        if cdf.ndim == 1:
+            k = np.clip(np.searchsorted(cdf, u, side="right") - 1, 0, len(cdf) - 2)
+            lo, hi = cdf[k], cdf[k + 1]
+        else:
+            k = np.clip((cdf <= u[:, None]).sum(axis=1) - 1, 0, cdf.shape[1] - 2)
+            rows = np.arange(len(u))
+            lo, hi = cdf[rows, k], cdf[rows, k + 1]
+        width = hi - lo
+        off = np.where(width > 0, (u - lo) / np.where(width > 0, width, 1.0), 0.5)
+        return k, np.clip(off, 0.0, 1.0 - 1e-12)
+
+    def sample(self, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        row, fy = self._invert(self.marginal_cdf, u[:, 1])
+        col, fx = self._invert(self.cond_cdf[row], u[:, 0])
+        uv = np.column_stack([(col + fx) / self.w, 1.0 - (row + fy) / self.h])
+        return uv, self.func[row, col]
+
+    def pdf(self, uv: np.ndarray) -> np.ndarray:
+        col = np.clip((uv[:, 0] * self.w).astype(np.int64), 0, self.w - 1)
+        row = np.clip(((1.0 - uv[:, 1]) * self.h).astype(np.int64), 0, self.h - 1)
+        return self.func[row, col]
 
 
 class Environment:
-    """World radiance lookup: ``eval(dirs (N,3)) -> (N,3) float64``."""
+    """World radiance: ``eval(dirs)``, and importance sampling ``sample(u)`` / ``pdf(dirs)``.
+
+    A constant world samples the sphere uniformly; a map by luminance x sin(theta).
+    """
 
     def __init__(self, scene: Scene):
         w = scene.world
         self.strength = float(w.strength)
+        if not np.isfinite(self.strength) or self.strength < 0:
+            raise InputError(f"world strength is {self.strength}", subject="world",
+                             fix="use a strength >= 0", code="E-BAD-WORLD")
         self.color = np.array(w.color, np.float64) * self.strength
         self.image = None
+        self.dist = None
         if w.texture >= 0:
-            img = np.asarray(scene.textures[w.texture], np.float64)
-            if img.ndim != 3 or img.shape[2] != 3:
-                raise InputError(f"environment map has shape {img.shape}, expected (H, W, 3)",
-                                 subject="world", fix="use an RGB lat-long image", code="E-BAD-ENVMAP")
-            if not np.isfinite(img).all():
-                raise InputError("environment map contains NaN or infinite pixels", subject="world",
-                                 fix="fix or replace the image", code="E-NAN-ENVMAP")
+            img = check_map(scene.textures[w.texture]).astype(np.float64)
             self.image = img * self.strength
-        # lookup vector = R^-1 d: the Mapping node (type Point) rotates the texture coordinate
-        self.inv_rot = euler_xyz_matrix(w.rotation).T if any(w.rotation) else None
-        self.black = self.image is None and not self.color.any() or (
-            self.image is not None and not self.image.any())
+            h, wd = img.shape[:2]
+            theta = (np.arange(h) + 0.5) / h * np.pi  # row 0 = zenith
+            self.dist = Distribution2D((self.image @ LUMA) * np.sin(theta)[:, None])
+            self.black = self.dist.empty
+        else:
+            self.black = not self.color.any()
+        self.rot = euler_xyz_matrix(w.rotation) if any(w.rotation) else None
+
+    def _to_map(self, d: np.ndarray) -> np.ndarray:
+        return d if self.rot is None else d @ self.rot  # R^-1 d for row vectors = d @ R
+
+    def _from_map(self, d: np.ndarray) -> np.ndarray:
+        return d if self.rot is None else d @ self.rot.T
 
     def eval(self, dirs: np.ndarray) -> np.ndarray:
+        """(N,3) unit world directions -> (N,3) radiance."""
         if self.image is None:
             return np.broadcast_to(self.color, (len(dirs), 3)).copy()
-        d = np.asarray(dirs, np.float64)
-        if self.inv_rot is not None:
-            d = d @ self.inv_rot.T
-        return bilinear(self.image, direction_to_uv(d))
+        return bilinear(self.image, direction_to_uv(self._to_map(np.asarray(dirs, np.float64))))
+
+    def sample(self, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(N,2) uniforms -> (directions (N,3), solid-angle pdf (N,)). Not for a black world."""
+        if self.image is None:
+            d = sample_uniform_sphere(u)
+            return d, np.full(len(u), uniform_sphere_pdf())
+        uv, p = self.dist.sample(u)
+        d = uv_to_direction(uv)
+        sin_t = np.sqrt(np.maximum(0.0, 1.0 - d[:, 2] ** 2))
+        pdf = np.where(sin_t > 0, p / (2 * np.pi ** 2 * np.maximum(sin_t, 1e-12)), 0.0)
+        return self._from_map(d), pdf
+
+    def pdf(self, dirs: np.ndarray) -> np.ndarray:
+        """Solid-angle pdf of `sample` producing ``dirs`` (N,3)."""
+        if self.black:
+            return np.zeros(len(dirs))
+        if self.image is None:
+            return np.full(len(dirs), uniform_sphere_pdf())
+        d = self._to_map(np.asarray(dirs, np.float64))
+        sin_t = np.sqrt(np.maximum(0.0, 1.0 - d[:, 2] ** 2))
+        p = self.dist.pdf(direction_to_uv(d))
+        return np.where(sin_t > 0, p / (2 * np.pi ** 2 * np.maximum(sin_t, 1e-12)), 0.0)

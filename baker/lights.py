@@ -40,11 +40,15 @@ def smoothstep(x: np.ndarray) -> np.ndarray:
 @dataclass
 class LightSample:
     """wi (N,3) unit direction to the light; dist (N,) distance (inf for suns); weight (N,3)
-    L / pdf (0 where the sample is invalid, e.g. behind a one-sided light)."""
+    L / pdf (0 where the sample is invalid, e.g. behind a one-sided light); pdf (N,) the
+    solid-angle pdf including selection, and hittable (N,) True where a bounce ray can also
+    find this emitter (emissive triangles), so the estimate must be MIS-weighted."""
 
     wi: np.ndarray
     dist: np.ndarray
     weight: np.ndarray
+    pdf: np.ndarray
+    hittable: np.ndarray
 
 
 class LightSampler:
@@ -146,6 +150,8 @@ class LightSampler:
         power_all = np.concatenate([stack(power, (-1,)),
                                     2 * np.pi * tri_area * (emission[tri_ids] @ LUMA)])
         self.count = len(self.kind)
+        self.entry_of_triangle = np.full(scene.num_triangles, -1, np.int64)
+        self.entry_of_triangle[tri_ids] = n_an + np.arange(nt)
         if self.count and strategy == "power" and power_all.sum() > 0:
             pmf = power_all / power_all.sum()
         elif self.count:
@@ -172,8 +178,9 @@ class LightSampler:
         wi[:, 2] = 1.0
         dist = np.zeros(n)
         weight = np.zeros((n, 3))
+        pdf = np.zeros(n)
         if self.empty or n == 0:
-            return LightSample(wi, dist, weight)
+            return LightSample(wi, dist, weight, pdf, np.zeros(n, bool))
         idx = sample_discrete(self.cdf, u_select)
         kind = self.kind[idx]
         pmf = self.pmf[idx]
@@ -185,7 +192,26 @@ class LightSampler:
                 wi[m], dist[m] = w, d
                 weight[m] = wt / pmf[m, None]
         weight = np.where(np.isfinite(weight), weight, 0.0)
-        return LightSample(wi, dist, weight)
+        hittable = kind == TRIANGLE
+        if hittable.any():
+            h = np.flatnonzero(hittable)
+            pdf[h] = self.triangle_pdf(self.emissive_triangles[idx[h] - self.num_analytic],
+                                       p[h], wi[h], dist[h])
+        return LightSample(wi, dist, weight, pdf, hittable)
+
+    def triangle_pdf(self, tri: np.ndarray, p: np.ndarray, wi: np.ndarray, dist: np.ndarray) -> np.ndarray:
+        """Solid-angle pdf (selection included) that `sample` picks the point at distance
+        ``dist`` along ``wi`` from ``p`` on scene triangle ``tri`` (0 for non-emissive ones)."""
+        e = self.entry_of_triangle[tri]
+        ok = e >= 0
+        out = np.zeros(len(tri))
+        if ok.any():
+            ee = e[ok]
+            cos_l = np.abs(np.einsum("ij,ij->i", self.axis[ee], wi[ok]))
+            area_pdf = self.pmf[ee] / self.area[ee]
+            with np.errstate(divide="ignore"):
+                out[ok] = np.where(cos_l > 0, area_pdf * dist[ok] ** 2 / cos_l, np.inf)
+        return out
 
     # --------------------------------------------------------------- per-kind samplers
     # each: (idx (M,), p (M,3), u (M,2)) -> (wi (M,3), dist (M,), L/pdf (M,3))

@@ -141,3 +141,23 @@ def sample_triangle(u: np.ndarray) -> np.ndarray:
 def sample_discrete(cdf: np.ndarray, u: np.ndarray) -> np.ndarray:
     """Inverse-CDF selection. cdf: (K,) increasing, last = 1. u: (N,) -> (N,) int64 in [0, K)."""
     return np.minimum(np.searchsorted(cdf, u, side="right"), len(cdf) - 1)
+
+
+def sample_uniform_sphere(u: np.ndarray) -> np.ndarray:
+    """(N,2) -> (N,3) uniform directions on the unit sphere; pdf 1 / (4 pi)."""
+    z = 1.0 - 2.0 * u[:, 0]
+    r = np.sqrt(np.maximum(0.0, 1.0 - z * z))
+    phi = 2.0 * np.pi * u[:, 1]
+    return np.column_stack([r * np.cos(phi), r * np.sin(phi), z])
+
+
+def uniform_sphere_pdf() -> float:
+    return 1.0 / (4.0 * np.pi)
+
+
+def power_heuristic(pdf_a: np.ndarray, pdf_b: np.ndarray) -> np.ndarray:
+    """MIS weight of strategy a against b (Veach's power heuristic, beta = 2)."""
+    a2 = np.asarray(pdf_a, np.float64) ** 2
+    b2 = np.asarray(pdf_b, np.float64) ** 2
+    s = a2 + b2
+    return np.where(s > 0, a2 / np.where(s > 0, s, 1.0), 0.0)

@@ -1,10 +1,12 @@
 """Wavefront path tracer for lightmap texels.
 
 A texel stores the incident diffuse lighting E/pi (outgoing radiance = albedo x texel). From a
-point on the texel (jittered inside its footprint, like Cycles' bake) each path does next-event
-estimation at every vertex, continues with a cosine-weighted bounce (pdf cos/pi, so the estimate
-of (1/pi) * integral L cos is just L), and adds the world where a ray escapes. Emission found by
-a bounce is not added: next-event estimation already counts every emitter (no double counting).
+point on the texel (jittered inside its footprint, like Cycles' bake) each path, at every
+vertex, does next-event estimation of the lights and of the world, and continues with a
+cosine-weighted bounce (pdf cos/pi, so the estimate of (1/pi) * integral L cos is just L). The
+bounce ray's own finds -- an emissive triangle it hits, the world where it escapes -- are added
+too, and the two strategies are combined by multiple importance sampling (power heuristic).
+Lights that rays cannot hit (points, spots, suns, area lights) are next-event only.
 Russian roulette from ``rr_depth`` on keeps it unbiased; ``bounces`` caps the path length
 (0 = direct light only, as Cycles' Direct pass).
 
@@ -23,11 +25,11 @@ from ..envmap import Environment
 from ..errors import Cancelled
 from ..film import Film
 from ..lights import LightSampler
-from ..sampling import TexelSampler, sample_cosine_hemisphere, to_world
+from ..sampling import TexelSampler, power_heuristic, sample_cosine_hemisphere, to_world
 from ..scene import Scene
 from ..shading import Albedo, shading_normal
 
-DIMS_PER_VERTEX = 6  # light select, light uv (2), bounce uv (2), roulette
+DIMS_PER_VERTEX = 8  # light select, light uv (2), world uv (2), bounce uv (2), roulette
 PATHS_PER_BATCH = 1 << 16
 
 
@@ -56,31 +58,47 @@ class PathIntegrator:
         self.env = env
         self.albedo = Albedo(scene)
         self.geo_normals = accel.geo_normals.astype(np.float64)
+        self.scene_emission = scene.triangle_emission().astype(np.float64)
         self.rays = 0
 
     # ------------------------------------------------------------------ estimators
 
-    def direct(self, pts: SurfacePoints, u_sel: np.ndarray, u_light: np.ndarray) -> np.ndarray:
-        """(M,3) one-sample NEE estimate of the texel quantity (1/pi) * integral L_i cos."""
-        out = np.zeros((len(u_sel), 3))
-        if self.lights.empty or not len(u_sel):
-            return out
-        ls = self.lights.sample(pts.position, u_sel, u_light)
-        cos = np.einsum("ij,ij->i", pts.normal, ls.wi)
-        ok = np.flatnonzero((cos > 0) & (np.einsum("ij,ij->i", pts.geo_normal, ls.wi) > 0)
-                            & (ls.weight.max(axis=1) > 0))
-        if not ok.size:
-            return out
+    def _visible(self, pts: SurfacePoints, ok: np.ndarray, wi: np.ndarray, dist: np.ndarray) -> np.ndarray:
+        """Shadow rays from pts[ok] along wi (len(ok),3) over dist (inf: to infinity)."""
         p = pts.position[ok]
-        org = self.accel.offset_origins(p, pts.geo_normal[ok], ls.wi[ok])
-        dist = ls.dist[ok]
+        org = self.accel.offset_origins(p, pts.geo_normal[ok], wi)
         finite = np.isfinite(dist)
         eps = self.accel.epsilon(p).astype(np.float64)
         tmax = np.where(finite, dist * (1 - 1e-5) - 4 * eps, 1e30)
-        blocked = self.accel.occluded(org, ls.wi[ok], np.maximum(tmax, 0).astype(np.float32))
-        self.rays += ok.size
-        vis = ~blocked & (tmax > 0)
-        out[ok] = np.where(vis[:, None], ls.weight[ok] * (cos[ok] / np.pi)[:, None], 0.0)
+        blocked = self.accel.occluded(org, wi, np.maximum(tmax, 0).astype(np.float32))
+        self.rays += len(ok)
+        return ~blocked & (tmax > 0)
+
+    def direct(self, pts: SurfacePoints, u: np.ndarray) -> np.ndarray:
+        """(M,3) NEE estimate of the texel quantity (1/pi) * integral L_i cos: one light
+        sample (u[:, 0:3]) and one world sample (u[:, 3:5]), MIS-weighted against the bounce."""
+        out = np.zeros((len(u), 3))
+        if not len(u):
+            return out
+        if not self.lights.empty:
+            ls = self.lights.sample(pts.position, u[:, 0], u[:, 1:3])
+            cos = np.einsum("ij,ij->i", pts.normal, ls.wi)
+            ok = np.flatnonzero((cos > 0) & (np.einsum("ij,ij->i", pts.geo_normal, ls.wi) > 0)
+                                & (ls.weight.max(axis=1) > 0))
+            if ok.size:
+                vis = self._visible(pts, ok, ls.wi[ok], ls.dist[ok])
+                c = cos[ok] / np.pi
+                mis = np.where(ls.hittable[ok], power_heuristic(ls.pdf[ok], c), 1.0)
+                out[ok] += ls.weight[ok] * (vis * c * mis)[:, None]
+        if not self.env.black:
+            wi, pdf = self.env.sample(u[:, 3:5])
+            cos = np.einsum("ij,ij->i", pts.normal, wi)
+            ok = np.flatnonzero((cos > 0) & (pdf > 0) & (np.einsum("ij,ij->i", pts.geo_normal, wi) > 0))
+            if ok.size:
+                vis = self._visible(pts, ok, wi[ok], np.full(ok.size, np.inf))
+                c = cos[ok] / np.pi
+                w = power_heuristic(pdf[ok], c) * vis * c / pdf[ok]
+                out[ok] += self.env.eval(wi[ok]) * w[:, None]
         return out
 
     def trace(self, pts: SurfacePoints, sampler: TexelSampler, texel: np.ndarray, s: np.ndarray,
@@ -91,22 +109,31 @@ class PathIntegrator:
         beta = np.ones((m, 3))
         alive = np.arange(m)
         p = pts
+        emissive_scene = len(self.lights.emissive_triangles) > 0
         for depth in range(settings.bounces + 1):
             d0 = 2 + DIMS_PER_VERTEX * depth
-            t_a, s_a = texel[alive], s[alive]
-            u = sampler.get(t_a, s_a, d0, DIMS_PER_VERTEX)
-            radiance[alive] += beta[alive] * self.direct(p, u[:, 0], u[:, 1:3])
-            if self.env.black and depth == settings.bounces:
+            u = sampler.get(texel[alive], s[alive], d0, DIMS_PER_VERTEX)
+            radiance[alive] += beta[alive] * self.direct(p, u[:, :5])
+            if self.env.black and not emissive_scene and depth == settings.bounces:
                 break
-            wi = to_world(sample_cosine_hemisphere(u[:, 3:5]), p.normal)
+            wi = to_world(sample_cosine_hemisphere(u[:, 5:7]), p.normal)
+            pdf_bsdf = np.maximum(np.einsum("ij,ij->i", wi, p.normal), 0.0) / np.pi
             above = np.einsum("ij,ij->i", wi, p.geo_normal) > 0
             org = self.accel.offset_origins(p.position, p.geo_normal, wi)
             tri, t, hu, hv = self.accel.intersect(org, wi)
             self.rays += len(org)
-            miss = (tri < 0) & above
-            if miss.any() and not self.env.black:
-                radiance[alive[miss]] += beta[alive[miss]] * self.env.eval(wi[miss])
+            miss = np.flatnonzero((tri < 0) & above)
+            if miss.size and not self.env.black:
+                w = power_heuristic(pdf_bsdf[miss], self.env.pdf(wi[miss]))
+                radiance[alive[miss]] += beta[alive[miss]] * self.env.eval(wi[miss]) * w[:, None]
             keep = (tri >= 0) & above
+            if emissive_scene:
+                e = np.flatnonzero(keep & (self.lights.entry_of_triangle[np.maximum(tri, 0)] >= 0))
+                if e.size:
+                    pl = self.lights.triangle_pdf(tri[e], p.position[e], wi[e], t[e].astype(np.float64))
+                    w = power_heuristic(pdf_bsdf[e], pl)
+                    le = self.scene_emission[tri[e]]
+                    radiance[alive[e]] += beta[alive[e]] * le * w[:, None]
             if depth == settings.bounces or not keep.any():
                 break
             k = np.flatnonzero(keep)
@@ -121,7 +148,7 @@ class PathIntegrator:
             beta[alive] *= self.albedo(tri, bary)
             if depth + 1 >= settings.rr_depth:
                 q = np.minimum(beta[alive].max(axis=1), 0.95)
-                survive = u[k, 5] < q
+                survive = u[k, 7] < q
                 beta[alive[survive]] /= q[survive, None]
                 sv = np.flatnonzero(survive)
                 alive, hit, ns, ng = alive[sv], hit[sv], ns[sv], ng[sv]
