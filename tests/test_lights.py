@@ -188,3 +188,26 @@ def test_textured_albedo_at_bounces():
     # ceiling (facing down) sees an infinite floor of radiance rho * S / pi: texel = rho S / pi
     for (m, se), rho in zip(res, (1.0, 0.5)):
         z_within(m[0, 0], se[0, 0], rho / np.pi)
+
+
+def test_grazing_shadow_rays_reach_the_emitter():
+    """A ceiling point 1 cm above the back of an emissive quad, 0.28 m to the side: every shadow
+    ray meets the emitter at ~2 degrees. The origin offset must not make it hit the emitter's
+    plane early (that once lost 99 % of this light)."""
+    from baker.scene import from_objects
+
+    Le = 10.0
+    em = quad("emitter", (0, 0, 0.0), 0.2, normal_z=-1.0, material=1)
+    ceiling = quad("ceiling", (0, 0, 0.01), 2.0, normal_z=-1.0, material=0)
+    sc = from_objects([ceiling, em], [Material("grey"), Material("glow", emission=(Le, Le, Le))])
+    p = np.array([[0.0, 0.48, 0.01]])
+    m, se = estimate(sc, p, normals=[[0, 0, -1.0]], samples=8192)
+    k = 400
+    g = (np.arange(k) + 0.5) / k * 0.4 - 0.2
+    X, Y = np.meshgrid(g, g)
+    q = np.stack([X.ravel(), Y.ravel(), np.zeros(X.size)], 1)
+    v = q - p
+    d = np.linalg.norm(v, axis=1)
+    w = v / d[:, None]
+    ref = Le * (np.maximum(-w[:, 2], 0) * np.abs(w[:, 2]) / d ** 2).sum() * (0.4 / k) ** 2 / np.pi
+    z_within(m[0, 0], se[0, 0] + 1e-3 * ref, ref)
