@@ -11,7 +11,7 @@ import numpy as np
 
 from baker.scene import Material, from_objects
 
-SHARED = Path("/work/shared/scenes")
+SHARED = Path(os.environ.get("BAKER_SHARED", Path(__file__).resolve().parents[2] / "shared")) / "scenes"
 XATLAS_MODELS = SHARED / "xatlas_models"
 CORNELL = SHARED / "cornell_box" / "CornellBox-Original.obj"
 
