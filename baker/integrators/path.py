@@ -15,6 +15,8 @@ All paths of a chunk advance together; Embree is called on whole arrays.
 
 from __future__ import annotations
 
+import threading
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Callable
 
@@ -60,6 +62,11 @@ class PathIntegrator:
         self.geo_normals = accel.geo_normals.astype(np.float64)
         self.scene_emission = scene.triangle_emission().astype(np.float64)
         self.rays = 0
+        self._lock = threading.Lock()
+
+    def _count(self, n: int) -> None:
+        with self._lock:
+            self.rays += n
 
     # ------------------------------------------------------------------ estimators
 
@@ -77,7 +84,7 @@ class PathIntegrator:
         eps = self.accel.epsilon(p).astype(np.float64)
         tmax = np.where(finite, seg_len * (1 - 1e-5) - 4 * eps, 1e30)
         blocked = self.accel.occluded(org, wi, np.maximum(tmax, 0).astype(np.float32))
-        self.rays += len(ok)
+        self._count(len(ok))
         return ~blocked & (tmax > 0)
 
     def direct(self, pts: SurfacePoints, u: np.ndarray) -> np.ndarray:
@@ -127,7 +134,7 @@ class PathIntegrator:
             above = np.einsum("ij,ij->i", wi, p.geo_normal) > 0
             org = self.accel.offset_origins(p.position, p.geo_normal, wi)
             tri, t, hu, hv = self.accel.intersect(org, wi)
-            self.rays += len(org)
+            self._count(len(org))
             miss = np.flatnonzero((tri < 0) & above)
             if miss.size and not self.env.black:
                 w = power_heuristic(pdf_bsdf[miss], self.env.pdf(wi[miss]))
@@ -179,16 +186,35 @@ class PathIntegrator:
         dims = 2 + DIMS_PER_VERTEX * (min(settings.bounces, 16) + 1)
         sampler = TexelSampler(keys, spp, dims, settings.seed)
         per_batch = max(1, PATHS_PER_BATCH // max(spp, 1))  # texels per batch, all their samples
-        for start in range(0, num_texels, per_batch):
-            if cancel is not None and cancel():
-                raise Cancelled("the bake was cancelled", fix="earlier outputs are unchanged")
+        starts = list(range(0, num_texels, per_batch))
+
+        def run(start):
             tex = np.arange(start, min(start + per_batch, num_texels))
             texel = np.repeat(tex, spp)
             s = np.tile(np.arange(spp), len(tex))
             jitter = sampler.get(texel, s, 0, 2)
-            pts = points(texel, jitter)
-            value = self.trace(pts, sampler, texel, s, settings)
-            film.add(texel, value)
-            if progress is not None:
-                progress(len(texel))
+            return texel, self.trace(points(texel, jitter), sampler, texel, s, settings)
+
+        # batches run concurrently (Embree and most numpy kernels release the GIL) but are
+        # added to the film in order, so the result does not depend on the thread count
+        workers = max(1, self.accel.threads)
+        with ThreadPoolExecutor(workers) as pool:
+            pending = []
+            for start in starts:
+                if cancel is not None and cancel():
+                    for f in pending:
+                        f.cancel()
+                    raise Cancelled("the bake was cancelled", fix="earlier outputs are unchanged")
+                pending.append(pool.submit(run, start))
+                while len(pending) > workers:
+                    self._accumulate(film, pending.pop(0), progress)
+            for f in pending:
+                self._accumulate(film, f, progress)
         return film
+
+    @staticmethod
+    def _accumulate(film, future, progress):
+        texel, value = future.result()
+        film.add(texel, value)
+        if progress is not None:
+            progress(len(texel))
