@@ -15,7 +15,13 @@ import sys
 import time
 from pathlib import Path
 
+import importlib
+
 from .errors import BakeError, Cancelled
+
+# Modules that add their own subcommands: each has ``add_cli(subparsers)``, whose subparser
+# sets ``run`` (args -> exit status) and may add ``--debug``.
+PLUGIN_COMMANDS = ("baker.validate", "baker.relight")
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -36,6 +42,13 @@ def _parser() -> argparse.ArgumentParser:
     b.add_argument("--keep-uvs", action="store_true", help="use the existing LightmapUV layer as is")
     b.add_argument("--quiet", action="store_true", help="no progress bar, no summary")
     b.add_argument("--debug", action="store_true", help="show tracebacks")
+    b.set_defaults(run=_bake)
+    for module in PLUGIN_COMMANDS:
+        try:
+            mod = importlib.import_module(module)
+        except ImportError:
+            continue
+        mod.add_cli(sub)  # adds a subparser with set_defaults(run=function(args) -> exit status)
     return p
 
 
@@ -91,8 +104,7 @@ def _bake(args) -> int:
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     try:
-        if args.command == "bake":
-            return _bake(args)
+        return int(args.run(args))
     except BakeError as e:
         if getattr(args, "debug", False):
             raise
@@ -104,7 +116,6 @@ def main(argv: list[str] | None = None) -> int:
         print(f"baker: {Cancelled('interrupted (Ctrl-C)', fix='earlier outputs are unchanged').one_line()}",
               file=sys.stderr)
         return 130
-    return 1
 
 
 if __name__ == "__main__":
