@@ -16,6 +16,7 @@ import time
 from pathlib import Path
 
 import importlib
+import importlib.util
 
 from .errors import BakeError, Cancelled
 
@@ -44,11 +45,9 @@ def _parser() -> argparse.ArgumentParser:
     b.add_argument("--debug", action="store_true", help="show tracebacks")
     b.set_defaults(run=_bake)
     for module in PLUGIN_COMMANDS:
-        try:
-            mod = importlib.import_module(module)
-        except ImportError:
+        if importlib.util.find_spec(module) is None:
             continue
-        mod.add_cli(sub)  # adds a subparser with set_defaults(run=function(args) -> exit status)
+        importlib.import_module(module).add_cli(sub)  # adds a subparser with set_defaults(run=function(args) -> exit status)
     return p
 
 
