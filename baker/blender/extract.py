@@ -12,6 +12,8 @@ from __future__ import annotations
 import contextlib
 import gzip
 import math
+import os
+import sys
 import zlib
 from dataclasses import replace
 from pathlib import Path
@@ -95,14 +97,34 @@ def check_blend_file(path: str | Path) -> Path:
     raise not_blend
 
 
+@contextlib.contextmanager
+def quiet_stdout():
+    """Silence what Blender's C code prints on stdout ("Read blend: ...", "Info: Saved ...",
+    "Fra: ...") so the CLI's own output stays readable. BAKER_BLENDER_VERBOSE=1 keeps it."""
+    if os.environ.get("BAKER_BLENDER_VERBOSE"):
+        yield
+        return
+    sys.stdout.flush()
+    saved = os.dup(1)
+    null = os.open(os.devnull, os.O_WRONLY)
+    os.dup2(null, 1)
+    os.close(null)
+    try:
+        yield
+    finally:
+        os.dup2(saved, 1)
+        os.close(saved)
+
+
 def open_blend(path: str | Path):
     """Check ``path`` and open it in bpy with Python auto-execution disabled; return bpy."""
     path = check_blend_file(path)
     bpy = import_bpy()
     bpy.context.preferences.filepaths.use_scripts_auto_execute = False
     try:
-        result = bpy.ops.wm.open_mainfile(filepath=str(path.resolve()), load_ui=False,
-                                          use_scripts=False)
+        with quiet_stdout():
+            result = bpy.ops.wm.open_mainfile(filepath=str(path.resolve()), load_ui=False,
+                                              use_scripts=False)
     except RuntimeError as e:
         msg = str(e).strip().splitlines()[-1] if str(e).strip() else "Blender refused it"
         raise InputError(f"Blender cannot read the file ({msg})", subject=f'file "{path}"',

@@ -21,7 +21,7 @@ import numpy as np
 from ..errors import InputError, OutputError
 from ..io import atomic_path
 from ..scene import Scene
-from .extract import (ATLAS_PROP, LIGHTMAP_UV, _matrix, open_blend, render_evaluation,
+from .extract import (ATLAS_PROP, LIGHTMAP_UV, _matrix, open_blend, quiet_stdout, render_evaluation,
                       render_visible_objects)
 
 LIGHTMAP_IMAGE = "baker_lightmap_{:02d}"
@@ -107,8 +107,9 @@ def write_lightmapped_blend(src_blend: str | Path, out_path: str | Path, scene: 
     with atomic_path(out) as tmp:
         tmp_blend = tmp.with_name(tmp.name + ".blend")
         try:
-            bpy.ops.wm.save_as_mainfile(filepath=str(tmp_blend), copy=True, compress=False,
-                                        relative_remap=True)
+            with quiet_stdout():
+                bpy.ops.wm.save_as_mainfile(filepath=str(tmp_blend), copy=True, compress=False,
+                                            relative_remap=True)
             tmp_blend.replace(tmp)
         except RuntimeError as e:
             raise OutputError(f"Blender cannot save the file ({e})", subject=f'file "{out}"',
