@@ -86,3 +86,53 @@ def test_cornell_box_file_settings():
         assert b.inputs["Roughness"].default_value == 1.0
         assert b.inputs["Specular IOR Level"].default_value == 0.0
         assert b.inputs["Metallic"].default_value == 0.0
+
+
+BENCH_SCENES = ("room_door_ajar", "courtyard_hdri", "props_floor")
+
+
+@pytest.mark.parametrize("name", BENCH_SCENES)
+def test_bench_scene_is_reproducible(tmp_path, name):
+    """blend_files/<name>.blend is what scripts/make_blend_files.py builds (no shared data)."""
+    mod = _script()
+    rebuilt = mod.SCENES[name](tmp_path / f"{name}.blend")
+    a, b = load_blend(REPO / "blend_files" / f"{name}.blend"), load_blend(rebuilt)
+    for k in ("positions", "triangles", "corner_normals", "corner_uvs", "tri_object",
+              "tri_material"):
+        np.testing.assert_array_equal(getattr(a, k), getattr(b, k), err_msg=k)
+    assert len(a.textures) == len(b.textures)
+    for ta, tb in zip(a.textures, b.textures):
+        np.testing.assert_array_equal(ta, tb)
+    assert _meta(a) == _meta(b)
+    assert not list(tmp_path.glob("*.blend1"))
+
+
+def test_bench_scene_contents():
+    room = validate(load_blend(REPO / "blend_files" / "room_door_ajar.blend"))
+    assert {l.type for l in room.lights} == {"SUN"} and room.world.strength > 0
+    shell = [o for o in room.objects if o.name == "shell"]
+    assert len(shell) == 1 and not shell[0].bake  # the outside is an occluder only
+    lo, hi = room.positions.min(0), room.positions.max(0)
+    np.testing.assert_allclose(hi - lo, (5.4, 4.4, 3.4), atol=1e-5)
+
+    yard = validate(load_blend(REPO / "blend_files" / "courtyard_hdri.blend"))
+    assert yard.lights == () and yard.world.texture >= 0  # lit by the HDRI alone
+    assert yard.textures[yard.world.texture].shape == (512, 1024, 3)
+    assert sum(m.is_emissive for m in yard.materials) == 0
+
+    props = validate(load_blend(REPO / "blend_files" / "props_floor.blend"))
+    assert 50 <= len(props.objects) - 1 <= 200
+    assert sorted(l.type for l in props.lights) == ["AREA", "SUN"]
+    assert props.world.color == (0, 0, 0) or props.world.strength == 0
+
+
+@pytest.mark.parametrize("name", BENCH_SCENES)
+def test_bench_scene_materials_are_lambertian(name):
+    import bpy
+
+    load_blend(REPO / "blend_files" / f"{name}.blend")
+    for mat in bpy.data.materials:
+        b = mat.node_tree.nodes["Principled BSDF"]
+        assert b.inputs["Roughness"].default_value == 1.0
+        assert b.inputs["Specular IOR Level"].default_value == 0.0
+        assert b.inputs["Metallic"].default_value == 0.0
