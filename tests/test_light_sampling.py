@@ -1,0 +1,113 @@
+"""Chi-square tests of the light samplers themselves: the points they pick on each emitter are
+distributed as intended (uniform over the area / disk / triangle, uniform in the cone), and the
+returned weight is radiance / pdf for that distribution."""
+
+import numpy as np
+import pytest
+from scipy import stats
+
+from baker.lights import LightSampler
+from baker.scene import Light, Material, from_objects
+
+from _scenes import mat4, quad
+
+ALPHA = 1e-4
+N = 100_000
+
+
+def sampler(light):
+    sc = from_objects([quad("floor", (0, 0, -10.0), 0.5)], [Material("m")], lights=(light,))
+    return LightSampler(sc)
+
+
+def sample(ls, p, seed=0):
+    rng = np.random.default_rng(seed)
+    P = np.tile(np.asarray(p, float), (N, 1))
+    s = ls.sample(P, rng.random(N), rng.random((N, 2)))
+    return P + s.wi * s.dist[:, None], s
+
+
+def uniform_2d_pvalue(x, y, bins=10):
+    h, _, _ = np.histogram2d(x, y, bins=bins, range=[[0, 1], [0, 1]])
+    return stats.chisquare(h.ravel()).pvalue
+
+
+@pytest.mark.parametrize("shape,sx,sy", [("SQUARE", 0.5, 0.5), ("RECTANGLE", 0.8, 0.2)])
+def test_rectangle_points_uniform(shape, sx, sy):
+    rot = np.array([[np.cos(0.3), -np.sin(0.3), 0], [np.sin(0.3), np.cos(0.3), 0], [0, 0, 1.0]])
+    ls = sampler(Light("a", "AREA", (1, 1, 1), 10.0, mat4([0.1, 0.2, 1.0], rot), shape=shape, size=sx, size_y=sy))
+    q, s = sample(ls, [0.3, -0.1, 0.0])
+    local = (q - [0.1, 0.2, 1.0]) @ rot  # into the light's frame
+    assert np.allclose(local[:, 2], 0, atol=1e-9)
+    assert uniform_2d_pvalue(local[:, 0] / sx + 0.5, local[:, 1] / sy + 0.5) > ALPHA
+
+
+@pytest.mark.parametrize("shape,sx,sy", [("DISK", 0.6, 0.6), ("ELLIPSE", 0.8, 0.3)])
+def test_ellipse_points_uniform(shape, sx, sy):
+    ls = sampler(Light("a", "AREA", (1, 1, 1), 10.0, mat4([0, 0, 1.0]), shape=shape, size=sx, size_y=sy))
+    q, _ = sample(ls, [0.0, 0.0, 0.0])
+    x, y = q[:, 0] / (sx / 2), q[:, 1] / (sy / 2)
+    r2 = x * x + y * y
+    assert r2.max() <= 1 + 1e-9
+    # uniform on an ellipse <=> (r^2, angle) of the unit-disk image uniform
+    ang = (np.arctan2(y, x) + np.pi) / (2 * np.pi)
+    assert uniform_2d_pvalue(r2, ang) > ALPHA
+
+
+def test_triangle_points_uniform_and_selection_by_power():
+    tris = [dict(name="a", positions=[[0, 0, 1], [1, 0, 1], [0, 1, 1]], triangles=[[0, 1, 2]], material=[0]),
+            dict(name="b", positions=[[2, 0, 1], [4, 0, 1], [2, 2, 1]], triangles=[[0, 2, 1]], material=[1])]
+    sc = from_objects(tris, [Material("e1", emission=(1, 1, 1)), Material("e2", emission=(2, 2, 2))])
+    ls = LightSampler(sc)
+    # power = 2 pi A lum(Le): areas 0.5 and 2, radiance 1 and 2 -> 1 : 8
+    assert np.allclose(ls.pmf, [1 / 9, 8 / 9])
+    q, _ = sample(ls, [1.0, 1.0, 0.0])
+    on_a = q[:, 0] < 1.5
+    assert stats.binomtest(int(on_a.sum()), N, 1 / 9).pvalue > ALPHA
+    # uniform inside triangle a: barycentrics (x, y) with x + y <= 1; fold onto the unit square
+    x, y = q[on_a, 0], q[on_a, 1]
+    assert (x + y <= 1 + 1e-9).all()
+    h, _, _ = np.histogram2d(x, y, bins=8, range=[[0, 1], [0, 1]])
+    i, j = np.meshgrid(np.arange(8), np.arange(8), indexing="ij")
+    area = np.where(i + j < 7, 1.0, np.where(i + j == 7, 0.5, 0.0))
+    m = area > 0
+    assert stats.chisquare(h[m], area[m] / area[m].sum() * h.sum()).pvalue > ALPHA
+
+
+def test_sphere_light_directions_uniform_in_cone():
+    r, d = 0.3, 1.0
+    ls = sampler(Light("s", "POINT", (1, 1, 1), 10.0, mat4([0, 0, d]), radius=r, soft_falloff=False))
+    _, s = sample(ls, [0, 0, 0])
+    cos_max = np.sqrt(1 - (r / d) ** 2)
+    ct = s.wi[:, 2]
+    assert (ct >= cos_max - 1e-9).all()
+    u = (1 - ct) / (1 - cos_max)  # uniform in [0, 1] for a uniform cone
+    phi = (np.arctan2(s.wi[:, 1], s.wi[:, 0]) + np.pi) / (2 * np.pi)
+    assert uniform_2d_pvalue(u, phi) > ALPHA
+    # every sample hits the sphere surface
+    hit = s.wi * s.dist[:, None]
+    assert np.allclose(np.linalg.norm(hit - [0, 0, d], axis=1), r, atol=1e-9)
+    # weight = L / pdf, pdf = 1 / (2 pi (1 - cos_max)), L = P / (4 pi^2 r^2)
+    L = 10.0 / (4 * np.pi ** 2 * r * r)
+    assert np.allclose(s.weight[:, 0], L * 2 * np.pi * (1 - cos_max))
+
+
+def test_soft_point_disk_points_uniform():
+    r = 0.25
+    ls = sampler(Light("p", "POINT", (1, 1, 1), 10.0, mat4([0, 0, 1.0]), radius=r))
+    q, _ = sample(ls, [0, 0, 0])
+    assert np.allclose(q[:, 2], 1.0, atol=1e-9)  # the disk faces the shading point
+    x, y = q[:, 0] / r, q[:, 1] / r
+    r2 = x * x + y * y
+    assert uniform_2d_pvalue(np.minimum(r2, 1 - 1e-12), (np.arctan2(y, x) + np.pi) / (2 * np.pi)) > ALPHA
+
+
+def test_sun_cone_uniform():
+    ls = sampler(Light("sun", "SUN", (1, 1, 1), 1.0, mat4([0, 0, 5.0]), angle=0.4))
+    _, s = sample(ls, [0, 0, 0])
+    cos_max = np.cos(0.2)
+    ct = s.wi[:, 2]
+    assert (ct >= cos_max - 1e-9).all() and np.isinf(s.dist).all()
+    u = (1 - ct) / (1 - cos_max)
+    phi = (np.arctan2(s.wi[:, 1], s.wi[:, 0]) + np.pi) / (2 * np.pi)
+    assert uniform_2d_pvalue(u, phi) > ALPHA
