@@ -37,6 +37,11 @@ def _parser() -> argparse.ArgumentParser:
     b.add_argument("--max-size", type=int, default=2048, help="largest atlas side in texels (default 2048)")
     b.add_argument("--samples", type=int, default=64, help="paths per texel (default 64)")
     b.add_argument("--bounces", type=int, default=8, help="indirect bounces, 0 = direct only (default 8)")
+    b.add_argument("--adaptive-error", type=float, default=None, metavar="F",
+                   help="adaptive sampling: stop a texel once its relative error is below F "
+                        "(--samples is then the maximum)")
+    b.add_argument("--min-samples", type=int, default=16,
+                   help="samples every texel gets before adaptive sampling judges it (default 16)")
     b.add_argument("--seed", type=int, default=0)
     b.add_argument("--threads", type=int, default=None, help="ray-query threads (default: all cores)")
     b.add_argument("--method", choices=("path", "radiosity"), default="path")
@@ -86,7 +91,8 @@ def _bake(args) -> int:
     try:
         result = bake(source, out=args.out, progress=progress, texels_per_unit=args.texels_per_unit,
                       max_size=args.max_size, samples=args.samples, bounces=args.bounces,
-                      seed=args.seed, threads=args.threads, method=args.method, keep_uvs=args.keep_uvs)
+                      seed=args.seed, threads=args.threads, method=args.method, keep_uvs=args.keep_uvs,
+                      adaptive_error=args.adaptive_error, min_samples=args.min_samples)
     finally:
         progress.close()
     if not args.quiet:

@@ -6,10 +6,14 @@ Radiance conventions (Cycles 4.5, see CYCLES_FACTS.md and tests/test_lights.py):
 - point / spot, power P, radius r: radiance L = P / (4 pi^2 r^2). With soft falloff (Blender's
   default) the light is a Lambertian disk of radius r facing the shading point, so irradiance on
   its axis is P / (4 pi (d^2 + r^2)); without it, a sphere (same L). r = 0: intensity P / (4 pi).
-- spot: the point light times smoothstep((cos a - cos(size/2)) / ((1 - cos(size/2)) * blend)).
+- spot: the point light times smoothstep((cos a - cos(size/2)) / ((1 - cos(size/2)) * blend)),
+  a the angle between the spot axis and each sampled ray (from the sampled light point to the
+  shading point, not from the centre: a spot of radius r has a penumbra ~asin(r/d) wide); no
+  extra cosine factor (measured, CYCLES_NOTES.md); no cone inside a sphere (soft falloff off).
 - sun, strength S W/m^2, angular diameter 2a: a cone of radiance S / (pi sin^2 a), irradiance S
   at normal incidence; a = 0 is a delta direction.
-- area, power P, area A: one-sided Lambertian, L = P / (pi A), emitting along local -Z.
+- area, power P, area A: one-sided Lambertian, L = P / (pi A), emitting along local -Z; every
+  shape, tilted or rotated, measured within 0.1 % of Cycles. Spread < 180 degrees: refused.
 - emissive triangles: two-sided, radiance = material emission (colour x strength).
 
 Every estimate returned is ``L / pdf`` in solid angle including the selection probability, so
@@ -25,6 +29,7 @@ import numpy as np
 
 from .sampling import (orthonormal_basis, sample_concentric_disk, sample_discrete, sample_triangle,
                        sample_uniform_cone)
+from .errors import InputError
 from .scene import Scene
 
 POINT, SPOT, SUN, AREA, TRIANGLE = range(5)
@@ -92,6 +97,14 @@ class LightSampler:
                 L = col / (np.pi * np.sin(half) ** 2) if half > 0 else col  # delta: irradiance S
                 p_est = float(col @ LUMA) * np.pi * scene_radius ** 2
             else:  # AREA
+                if float(l.spread) < np.pi - 1e-4:
+                    # Cycles narrows the emission of a light with spread < 180 degrees (a
+                    # soft-box grid); not modelled: a 60 degree square light measured 3.2x
+                    # brighter than the Lambertian model under its centre (CYCLES_NOTES.md).
+                    raise InputError(f"area light spread {np.degrees(l.spread):.1f} degrees "
+                                     "is not supported (only 180)", subject=f'light "{l.name}"',
+                                     fix="set the light's Spread to 180 degrees",
+                                     code="E-AREA-SPREAD")
                 s_x = float(l.size)
                 s_y = float(l.size if l.shape in ("SQUARE", "DISK") else l.size_y)
                 dsk = l.shape in ("DISK", "ELLIPSE")
@@ -252,11 +265,15 @@ class LightSampler:
             value[sphere] = L[sphere] * (2 * np.pi * (1 - cos_max))[:, None]
         spot = self.kind[idx] == SPOT
         if spot.any():
-            cos_a = np.einsum("ij,ij->i", self.axis[idx[spot]], axis[spot])
+            # Cycles evaluates the cone on each sampled ray (light point -> p), so a spot of
+            # radius r has a penumbra about asin(r/d) wide; inside a sphere light, no cone.
+            cos_a = np.einsum("ij,ij->i", self.axis[idx[spot]], -wi[spot])
             ch = self.cos_half[idx[spot]]
             si = self.smooth_inv[idx[spot]]
-            att = np.where(np.isinf(si), (cos_a > ch).astype(float), smoothstep((cos_a - ch) * np.where(np.isinf(si), 0, si)))
-            value[spot] *= att[:, None]
+            hard = np.isinf(si)
+            att = np.where(hard, (cos_a > ch).astype(float), smoothstep((cos_a - ch) * np.where(hard, 0, si)))
+            inside = sphere[spot] & (d[spot] <= r[spot])
+            value[spot] *= np.where(inside, 1.0, att)[:, None]
         return wi, dist, value
 
     def _sun(self, idx, p, u):

@@ -40,7 +40,13 @@ class BakeSettings:
     method: str = "path"
     keep_uvs: bool = False
     leak_guard: bool = True
+    adaptive_error: float | None = None  # stop texels whose relative error is below this
+    min_samples: int = 16  # samples every texel gets before adaptive sampling judges it
     dilate: int = 4  # rings of gutter texels filled after the bake
+    solver: str = "jacobi"  # radiosity: jacobi | gauss-seidel | progressive
+    tolerance: float = 1e-4  # radiosity: relative residual at which the solver stops
+    memory_limit: float = 2e9  # radiosity: bytes for the transport; above it, matrix-free
+    patch_size: int = 0  # radiosity: texel block side of a patch (0: automatic)
 
     def check(self) -> "BakeSettings":
         def bad(name, msg, fix, code="E-SETTINGS"):
@@ -59,14 +65,22 @@ class BakeSettings:
         if not 16 <= int(self.max_size) <= 16384:
             bad("max_size", f"must be between 16 and 16384, got {self.max_size}",
                 "use e.g. --max-size 2048", "E-ATLAS-SIZE")
+        if self.adaptive_error is not None and not (np.isfinite(self.adaptive_error)
+                                                    and 0 < self.adaptive_error < 1):
+            bad("adaptive_error", f"must be between 0 and 1, got {self.adaptive_error}",
+                "use e.g. --adaptive-error 0.02", "E-ADAPTIVE")
+        if not 1 <= int(self.min_samples) <= PATH_SAMPLES_MAX:
+            bad("min_samples", f"must be at least 1, got {self.min_samples}",
+                "use e.g. --min-samples 16", "E-SAMPLES")
         if self.threads is not None and int(self.threads) < 1:
             bad("threads", f"must be at least 1, got {self.threads}", "omit it to use all cores",
                 "E-THREADS")
         if self.method not in ("path", "radiosity"):
             bad("method", f"unknown method {self.method!r}", "use path or radiosity", "E-METHOD")
         if self.method == "radiosity":
-            bad("method", "the radiosity solver is not available in this version",
-                "use --method path", "E-METHOD")
+            from .integrators.radiosity import RadiositySettings
+
+            RadiositySettings.from_bake(self)  # raises SettingsError for bad radiosity settings
         return self
 
 
@@ -81,6 +95,7 @@ class BakeResult:
     manifest: dict
     texels: list = field(default_factory=list)
     films: list = field(default_factory=list)
+    transport: object = None  # radiosity: the Transport saved as transport.npz (relighting)
 
     @property
     def stats(self) -> dict:
@@ -155,7 +170,7 @@ def bake(source=None, *, out: str | Path | None = None, write: bool = True,
     from .accel import Accel
     from .charts import build_atlas
     from .envmap import Environment
-    from .integrators.path import PathIntegrator, PathSettings, SurfacePoints
+    from .integrators.path import FastPathIntegrator, PathSettings, SurfacePoints
     from .lights import LightSampler
     from .post import dilate
     from .raster import leak_guard, rasterize, sample_points
@@ -171,7 +186,12 @@ def bake(source=None, *, out: str | Path | None = None, write: bool = True,
     out_dir = Path(out) if out is not None else default_out_dir(source)
     if write:
         _check_out_dir(out_dir)
-    say = progress or (lambda stage, frac: None)
+    user_progress = progress or (lambda stage, frac: None)
+    stage_start: dict[str, float] = {}
+
+    def say(stage, frac):
+        stage_start.setdefault(stage, time.perf_counter())
+        user_progress(stage, frac)
 
     say("load", 0.0)
     scene = load_scene(source)
@@ -187,15 +207,23 @@ def bake(source=None, *, out: str | Path | None = None, write: bool = True,
         if lights.empty and env.black:
             warnings.append("the scene has no light (no lights, emissive materials or world): "
                             "the lightmaps are black")
-        integ = PathIntegrator(scene, accel, lights, env)
+        integ = FastPathIntegrator(scene, accel, lights, env)
+        say("texels", 0.0)
         texel_sets = [rasterize(scene, atlas, i) for i in range(atlas.count)]
         if cfg.leak_guard:
             texel_sets = [leak_guard(scene, accel, tx) for tx in texel_sets]
         total = sum(int(tx.valid.sum()) for tx in texel_sets) * cfg.samples
         done = [0]
         images, films = [], []
-        ps = PathSettings(samples=cfg.samples, bounces=cfg.bounces, seed=cfg.seed)
-        for i, tx in enumerate(texel_sets):
+        rad = None
+        if cfg.method == "radiosity":  # every atlas at once: light bounces between them
+            from .integrators.radiosity import bake_radiosity
+
+            rad = bake_radiosity(scene, atlas, accel, lights, env, integ, texel_sets, cfg, say, cancel)
+            images, films = rad.images, rad.films
+        ps = PathSettings(samples=cfg.samples, bounces=cfg.bounces, seed=cfg.seed,
+                          adaptive_error=cfg.adaptive_error, min_samples=cfg.min_samples)
+        for i, tx in enumerate(texel_sets if rad is None else ()):
             idx = np.flatnonzero(tx.valid)
             keys = (np.int64(i) << np.int64(32)) + tx.pixel[idx].astype(np.int64)
 
@@ -224,12 +252,21 @@ def bake(source=None, *, out: str | Path | None = None, write: bool = True,
                 img, _ = dilate(img, filled, cfg.dilate)
             images.append(img)
             films.append(film)
+        say("post", 1.0)
         seconds = time.perf_counter() - t0
+        marks = sorted(stage_start.items(), key=lambda kv: kv[1]) + [("end", time.perf_counter())]
+        stage_seconds = {a: round(tb - ta, 3) for (a, ta), (_, tb) in zip(marks, marks[1:])}
         manifest = _manifest(source, scene, atlas, cfg, env, seconds, integ.rays + 0,
                              sum(int(t.valid.sum()) for t in texel_sets), warnings)
+        manifest["stats"]["stage_seconds"] = stage_seconds
+        if rad is not None:
+            manifest["stats"].update(rays=rad.rays, **rad.stats)
+            manifest["warnings"] = manifest["warnings"] + rad.warnings
+            manifest["transport"] = "transport.npz" if rad.transport is not None else None
     finally:
         accel.close()
     result = BakeResult(out_dir if write else None, scene, atlas, images, manifest, texel_sets, films)
+    result.transport = rad.transport if rad is not None else None
     if write:
         say("write", 0.0)
         write_outputs(result, source)
@@ -293,6 +330,8 @@ def write_outputs(result: BakeResult, source) -> None:
             write_exr(stage / a["file"], img)
             write_png(stage / a["preview"], preview(img))
         save(result.scene, stage / "scene.npz")
+        if result.transport is not None:
+            result.transport.save(stage / result.manifest["transport"])
         if result.manifest["blend"]:
             from .blender.writeback import write_lightmapped_blend
 

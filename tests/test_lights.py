@@ -8,7 +8,7 @@ import pytest
 
 from baker.accel import Accel
 from baker.envmap import Environment
-from baker.integrators.path import PathIntegrator, PathSettings, SurfacePoints
+from baker.integrators.path import FastPathIntegrator, PathIntegrator, PathSettings, SurfacePoints
 from baker.lights import LightSampler
 from baker.scene import Light, Material
 
@@ -18,9 +18,19 @@ from conftest import z_within
 P = 1000.0
 
 
+INTEGRATOR = {"cls": PathIntegrator}
+
+
+@pytest.fixture(autouse=True, params=[PathIntegrator, FastPathIntegrator], ids=["numpy", "compiled"])
+def integrator(request):
+    """Every closed-form test runs on the numpy reference and on the compiled kernels."""
+    INTEGRATOR["cls"] = request.param
+    yield request.param
+
+
 def estimate(scene, points, normals=None, samples=256, bounces=0, seed=0):
     accel = Accel(scene.positions, scene.triangles, threads=2)
-    integ = PathIntegrator(scene, accel, LightSampler(scene), Environment(scene))
+    integ = INTEGRATOR["cls"](scene, accel, LightSampler(scene), Environment(scene))
     pts = np.asarray(points, float)
     nrm = np.tile([0.0, 0.0, 1.0], (len(pts), 1)) if normals is None else np.asarray(normals, float)
     film = integ.render(len(pts), np.arange(len(pts)), lambda t, j: SurfacePoints(pts[t], nrm[t], nrm[t]),

@@ -104,6 +104,8 @@ def test_no_light_warns_and_bakes_black(tmp_path):
     ({"samples": 0}, "E-SAMPLES"),
     ({"bounces": -2}, "E-BOUNCES"),
     ({"threads": 0}, "E-THREADS"),
+    ({"adaptive_error": 0}, "E-ADAPTIVE"),
+    ({"adaptive_error": 2.0}, "E-ADAPTIVE"),
 ])
 def test_bad_settings(tmp_path, settings, code):
     with pytest.raises(SettingsError) as e:
@@ -148,3 +150,25 @@ def test_bad_inputs(tmp_path):
     with pytest.raises(InputError) as e:
         baker.bake(t, out=tmp_path / "o")
     assert e.value.code == "E-FILE-TYPE"
+
+
+def test_adaptive_sampling_spends_samples_where_noise_is(tmp_path):
+    kw = dict(write=False, bounces=2, texels_per_unit=24)
+    a = baker.bake(CORNELL_OBJ, adaptive_error=0.05, min_samples=16, samples=256, **kw)
+    f = a.films[0]
+    assert f.count.min() >= 16 and f.count.max() == 256
+    assert len(np.unique(f.count)) > 2  # 16, 32, 64, 128, 256 paths
+    assert f.count.sum() < 0.8 * 256 * len(f.count)  # cheaper than the full bake
+    # texels reach the target, give or take the noise of the 16-path pilot's variance estimate
+    err = f.relative_error()
+    judged = (f.count < 256) & np.isfinite(err)
+    assert np.median(err[judged]) <= 0.05 * 1.25
+    assert np.mean(err[judged] <= 0.05 * 1.5) > 0.8
+    # unbiased: the atlas total agrees with a fixed-sample bake, within the noise of both
+    full = baker.bake(CORNELL_OBJ, samples=256, **kw)
+    lum = np.array([0.2126, 0.7152, 0.0722])
+    ta, tf = a.films[0].mean() @ lum, full.films[0].mean() @ lum
+    se = np.sqrt((a.films[0].variance_of_mean() @ lum ** 2).sum() + (full.films[0].variance_of_mean() @ lum ** 2).sum())
+    assert abs(ta.sum() - tf.sum()) < 4 * se, (ta.sum(), tf.sum(), se)
+    b = baker.bake(CORNELL_OBJ, adaptive_error=0.05, min_samples=16, samples=256, threads=1, **kw)
+    assert np.array_equal(a.lightmaps[0], b.lightmaps[0])

@@ -37,10 +37,16 @@ PATHS_PER_BATCH = 1 << 16
 
 @dataclass(frozen=True)
 class PathSettings:
+    """samples: paths per texel (the maximum when adaptive); adaptive_error: stop a texel once
+    the standard error of its luminance is below this fraction of its mean (None: off);
+    min_samples: paths every texel gets before adaptive sampling judges it."""
+
     samples: int = 64
     bounces: int = 8
     seed: int = 0
     rr_depth: int = 3
+    adaptive_error: float | None = None
+    min_samples: int = 16
 
 
 @dataclass
@@ -175,32 +181,60 @@ class PathIntegrator:
     def render(self, num_texels: int, keys: np.ndarray, points: Callable, settings: PathSettings,
                progress: Callable[[int], None] | None = None,
                cancel: Callable[[], bool] | None = None) -> Film:
-        """Integrate ``settings.samples`` paths for each of ``num_texels`` texels.
+        """Integrate up to ``settings.samples`` paths for each of ``num_texels`` texels.
 
         keys: (N,) int64 stable texel identities (seed the per-texel sequences)
         points(texel (M,), jitter (M,2)) -> SurfacePoints for jittered points on those texels
         progress(n): called with the number of paths just finished.
+
+        Adaptive sampling: a pilot of ``min_samples`` paths per texel estimates each texel's
+        relative variance, which sets how many paths it needs for ``adaptive_error`` (a power of
+        two between ``min_samples`` and ``samples``). The lightmap is then estimated from that
+        many *fresh* paths: the pilot only decides, so stopping early cannot bias the result
+        (keeping the pilot would: texels that have not met their rare bright paths yet look
+        converged and stop low). Texels are judged on their own samples only, so the result
+        does not depend on threads or batching.
         """
         film = Film.zeros(num_texels)
         spp = int(settings.samples)
         dims = 2 + DIMS_PER_VERTEX * (min(settings.bounces, 16) + 1)
-        sampler = TexelSampler(keys, spp, dims, settings.seed)
-        per_batch = max(1, PATHS_PER_BATCH // max(spp, 1))  # texels per batch, all their samples
-        starts = list(range(0, num_texels, per_batch))
+        everything = np.arange(num_texels)
+        if settings.adaptive_error is None:
+            sampler = TexelSampler(keys, spp, dims, settings.seed)
+            self._render_round(film, everything, 0, spp, sampler, points, settings, progress, cancel)
+            return film
+        pilot_n = min(spp, max(2, int(settings.min_samples)))
+        sampler = TexelSampler(keys, pilot_n + spp, dims, settings.seed)
+        pilot = Film.zeros(num_texels)
+        self._render_round(pilot, everything, 0, pilot_n, sampler, points, settings, progress, cancel)
+        rel_var = (pilot.relative_error() ** 2) * pilot_n  # per-sample relative variance
+        need = np.where(np.isfinite(rel_var), rel_var / settings.adaptive_error ** 2, pilot_n)
+        need = np.clip(need, pilot_n, spp)
+        counts = np.minimum(spp, 2 ** np.ceil(np.log2(need)).astype(np.int64))
+        counts = np.maximum(counts, pilot_n)
+        for n in np.unique(counts):
+            texels = np.flatnonzero(counts == n)
+            self._render_round(film, texels, pilot_n, int(n), sampler, points, settings, progress,
+                               cancel)
+        return film
+
+    def _render_round(self, film, texels, s0, n, sampler, points, settings, progress, cancel):
+        """Samples s0 .. s0+n-1 of ``texels`` (M,) into ``film``."""
+        per_batch = max(1, PATHS_PER_BATCH // max(n, 1))  # texels per batch, all their samples
 
         def run(start):
-            tex = np.arange(start, min(start + per_batch, num_texels))
-            texel = np.repeat(tex, spp)
-            s = np.tile(np.arange(spp), len(tex))
+            tex = texels[start:start + per_batch]
+            texel = np.repeat(tex, n)
+            s = np.tile(np.arange(s0, s0 + n), len(tex))
             jitter = sampler.get(texel, s, 0, 2)
             return texel, self.trace(points(texel, jitter), sampler, texel, s, settings)
 
-        # batches run concurrently (Embree and most numpy kernels release the GIL) but are
+        # batches run concurrently (Embree and the compiled kernels release the GIL) but are
         # added to the film in order, so the result does not depend on the thread count
         workers = max(1, self.accel.threads)
         with ThreadPoolExecutor(workers) as pool:
             pending = []
-            for start in starts:
+            for start in range(0, len(texels), per_batch):
                 if cancel is not None and cancel():
                     for f in pending:
                         f.cancel()
@@ -210,7 +244,6 @@ class PathIntegrator:
                     self._accumulate(film, pending.pop(0), progress)
             for f in pending:
                 self._accumulate(film, f, progress)
-        return film
 
     @staticmethod
     def _accumulate(film, future, progress):
@@ -218,3 +251,68 @@ class PathIntegrator:
         film.add(texel, value)
         if progress is not None:
             progress(len(texel))
+
+
+class FastPathIntegrator(PathIntegrator):
+    """The same estimator as `PathIntegrator`, with every per-path stage compiled (numba,
+    `kernels`) so that batches run without the GIL on all cores. The default integrator."""
+
+    def __init__(self, scene: Scene, accel: Accel, lights: LightSampler, env: Environment):
+        super().__init__(scene, accel, lights, env)
+        from .kernels import Tables
+
+        self.tables = Tables.build(scene, accel, lights, env)
+
+    def trace(self, pts: SurfacePoints, sampler: TexelSampler, texel: np.ndarray, s: np.ndarray,
+              settings: PathSettings) -> np.ndarray:
+        from . import kernels as K
+
+        tb = self.tables
+        m = len(texel)
+        radiance = np.zeros((m, 3))
+        beta = np.ones((m, 3))
+        alive = np.arange(m)
+        P = np.ascontiguousarray(pts.position, np.float64)
+        Ns = np.ascontiguousarray(pts.normal, np.float64)
+        Ng = np.ascontiguousarray(pts.geo_normal, np.float64)
+        has_lights = not self.lights.empty
+        has_emissive = len(self.lights.emissive_triangles) > 0
+        for depth in range(settings.bounces + 1):
+            n = len(alive)
+            u = np.ascontiguousarray(sampler.get(texel[alive], s[alive], 2 + DIMS_PER_VERTEX * depth,
+                                                 DIMS_PER_VERTEX))
+            if has_lights or tb.env_mode:
+                org = np.empty((2 * n, 3), np.float32)
+                dirs = np.empty((2 * n, 3), np.float32)
+                tmax = np.empty(2 * n, np.float32)
+                contrib = np.empty((2 * n, 3))
+                K.nee_rays(P, Ns, Ng, u, tb.extent, has_lights, *tb.light_args(), *tb.env_args(),
+                           org, dirs, tmax, contrib)
+                traced = tmax > 0
+                blocked = self.accel.occluded(org[traced], dirs[traced], tmax[traced])
+                self._count(int(traced.sum()))
+                K.nee_add(radiance, beta, alive, contrib, blocked, traced)
+            last = depth == settings.bounces
+            if last and tb.env_mode == 0 and not has_emissive:
+                break
+            org = np.empty((n, 3), np.float32)
+            dirs = np.empty((n, 3), np.float64)
+            pdf_b = np.empty(n)
+            above = np.empty(n, np.bool_)
+            K.bounce_rays(P, Ns, Ng, u, tb.extent, org, dirs, pdf_b, above)
+            tri, t, hu, hv = self.accel.intersect(org, dirs)
+            self._count(n)
+            keep = np.empty(n, np.bool_)
+            P2, Ns2, Ng2 = np.empty((n, 3)), np.empty((n, 3)), np.empty((n, 3))
+            K.bounce_resolve(alive, u, org, dirs, pdf_b, above, tri, t, hu, hv, radiance, beta,
+                             P, Ns, Ng, P2, Ns2, Ng2, keep, depth, settings.rr_depth, last,
+                             has_emissive, tb.entry_of_tri, tb.l_axis, tb.l_area, tb.l_pmf,
+                             tb.env_mode, tb.env_color, tb.env_img, tb.env_func, tb.env_to_map,
+                             *tb.surface_args())
+            if last:
+                break
+            k = np.flatnonzero(keep)
+            if not k.size:
+                break
+            alive, P, Ns, Ng = alive[k], P2[k], Ns2[k], Ng2[k]
+        return radiance

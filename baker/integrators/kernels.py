@@ -1,0 +1,617 @@
+"""Compiled (numba) kernels of the wavefront path tracer: one pass over all active paths per
+stage, no temporaries, the GIL released so batches run on every core.
+
+They compute exactly what the numpy reference in `path.PathIntegrator` computes (same
+estimators, same sample dimensions); tests/test_kernels.py checks the two agree. The tables
+they read are built once per bake by `Tables`: the light list (`LightSampler`), the world
+(`Environment`) and the surface attributes (normals, materials, textures).
+
+Stages per bounce (``u`` are the vertex's 8 uniforms: light select, light uv, world uv,
+bounce uv, roulette):
+
+1. `nee_rays`: one light sample and one world sample per path -> shadow rays + contributions
+2. Embree ``occluded``; `nee_add` adds the unblocked contributions
+3. `bounce_rays`: cosine-weighted bounce directions -> rays
+4. Embree ``intersect``; `bounce_resolve` adds world / emission found (MIS), moves the path
+   to the hit, multiplies the albedo, plays Russian roulette.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+
+POINT, SPOT, SUN, AREA, TRIANGLE = range(5)
+PI = math.pi
+JIT = dict(nogil=True, cache=True, fastmath=False, error_model="numpy")
+
+
+# ----------------------------------------------------------------------------- tables
+
+
+@dataclass
+class Tables:
+    """Flat arrays the kernels read (all float64 / int64, C-contiguous)."""
+
+    # lights
+    l_kind: np.ndarray
+    l_rad: np.ndarray
+    l_pos: np.ndarray
+    l_axis: np.ndarray
+    l_ex: np.ndarray
+    l_ey: np.ndarray
+    l_radius: np.ndarray
+    l_cos_half: np.ndarray
+    l_smooth_inv: np.ndarray
+    l_sx: np.ndarray
+    l_sy: np.ndarray
+    l_disk: np.ndarray
+    l_soft: np.ndarray
+    l_area: np.ndarray
+    l_pmf: np.ndarray
+    l_cdf: np.ndarray
+    entry_of_tri: np.ndarray
+    # world
+    env_mode: int  # 0 black, 1 constant, 2 map
+    env_color: np.ndarray
+    env_img: np.ndarray  # (H,W,3)
+    env_func: np.ndarray  # (H,W)
+    env_marg: np.ndarray  # (H+1,)
+    env_cond: np.ndarray  # (H,W+1)
+    env_to_map: np.ndarray  # (3,3) X: map coordinate = d @ X (Environment._to_map)
+    env_from_map: np.ndarray  # (3,3) Y: world direction = m @ Y (Environment._from_map)
+    # surfaces
+    geo_n: np.ndarray  # (T,3)
+    corner_n: np.ndarray  # (T,3,3)
+    corner_uv: np.ndarray  # (T,3,2)
+    tri_mat: np.ndarray  # (T,)
+    tri_emission: np.ndarray  # (T,3)
+    mat_base: np.ndarray  # (M,3)
+    mat_tex: np.ndarray  # (M,) texture index or -1
+    tex_data: np.ndarray  # all textures, flattened
+    tex_off: np.ndarray  # (K,) offsets into tex_data
+    tex_h: np.ndarray
+    tex_w: np.ndarray
+    # ray offsets
+    extent: float
+
+    @classmethod
+    def build(cls, scene, accel, lights, env) -> "Tables":
+        f = lambda a, shape=None: np.ascontiguousarray(np.asarray(a, np.float64).reshape(shape) if shape else np.asarray(a, np.float64))
+        i = lambda a: np.ascontiguousarray(np.asarray(a, np.int64))
+        if env.black:
+            mode = 0
+        elif env.image is None:
+            mode = 1
+        else:
+            mode = 2
+        if mode == 2:
+            d = env.dist
+            img, func, marg, cond = f(env.image), f(d.func), f(d.marginal_cdf), f(d.cond_cdf)
+        else:
+            img, func, marg, cond = np.zeros((1, 1, 3)), np.zeros((1, 1)), np.zeros(2), np.zeros((1, 2))
+        to_map, from_map = f(env._to_map(np.eye(3))), f(env._from_map(np.eye(3)))
+        texs = scene.textures
+        off = np.cumsum([0] + [t.size for t in texs])[:-1] if texs else np.zeros(0)
+        data = np.concatenate([np.asarray(t, np.float64).ravel() for t in texs]) if texs else np.zeros(1)
+        return cls(
+            l_kind=i(lights.kind), l_rad=f(lights.radiance, (-1, 3)), l_pos=f(lights.pos, (-1, 3)),
+            l_axis=f(lights.axis, (-1, 3)), l_ex=f(lights.ex, (-1, 3)), l_ey=f(lights.ey, (-1, 3)),
+            l_radius=f(lights.radius), l_cos_half=f(lights.cos_half),
+            l_smooth_inv=f(lights.smooth_inv), l_sx=f(lights.size_x), l_sy=f(lights.size_y),
+            l_disk=i(lights.disk), l_soft=i(lights.soft), l_area=f(lights.area),
+            l_pmf=f(lights.pmf), l_cdf=f(lights.cdf), entry_of_tri=i(lights.entry_of_triangle),
+            env_mode=mode, env_color=f(env.color), env_img=img, env_func=func, env_marg=marg,
+            env_cond=cond, env_to_map=to_map, env_from_map=from_map,
+            geo_n=f(accel.geo_normals), corner_n=f(scene.corner_normals),
+            corner_uv=f(scene.corner_uvs), tri_mat=i(scene.tri_material),
+            tri_emission=f(scene.triangle_emission()),
+            mat_base=f([m.base_color for m in scene.materials], (-1, 3)),
+            mat_tex=i([m.base_color_texture for m in scene.materials]),
+            tex_data=f(data), tex_off=i(off), tex_h=i([t.shape[0] for t in texs]),
+            tex_w=i([t.shape[1] for t in texs]), extent=float(accel.extent),
+        )
+
+    def light_args(self):
+        return (self.l_kind, self.l_rad, self.l_pos, self.l_axis, self.l_ex, self.l_ey,
+                self.l_radius, self.l_cos_half, self.l_smooth_inv, self.l_sx, self.l_sy,
+                self.l_disk, self.l_soft, self.l_area, self.l_pmf, self.l_cdf)
+
+    def env_args(self):
+        return (self.env_mode, self.env_color, self.env_img, self.env_func, self.env_marg,
+                self.env_cond, self.env_to_map, self.env_from_map)
+
+    def surface_args(self):
+        return (self.geo_n, self.corner_n, self.corner_uv, self.tri_mat, self.tri_emission,
+                self.mat_base, self.mat_tex, self.tex_data, self.tex_off, self.tex_h, self.tex_w)
+
+
+# ----------------------------------------------------------------------------- small helpers
+
+
+@njit(**JIT)
+def _onb(nx, ny, nz):
+    sign = 1.0 if nz >= 0.0 else -1.0
+    a = -1.0 / (sign + nz)
+    b = nx * ny * a
+    return (1.0 + sign * nx * nx * a, sign * b, -sign * nx, b, sign + ny * ny * a, -ny)
+
+
+@njit(**JIT)
+def _disk(u0, u1):
+    a = 2.0 * u0 - 1.0
+    b = 2.0 * u1 - 1.0
+    if a == 0.0 and b == 0.0:
+        return 0.0, 0.0
+    if abs(a) > abs(b):
+        r = a
+        phi = (PI / 4.0) * (b / a)
+    else:
+        r = b
+        phi = PI / 2.0 - (PI / 4.0) * (a / b)
+    return r * math.cos(phi), r * math.sin(phi)
+
+
+@njit(**JIT)
+def _cone(u0, u1, cos_max):
+    ct = 1.0 - u0 * (1.0 - cos_max)
+    st = math.sqrt(max(0.0, 1.0 - ct * ct))
+    phi = 2.0 * PI * u1
+    return st * math.cos(phi), st * math.sin(phi), ct
+
+
+@njit(**JIT)
+def _to_world(lx, ly, lz, nx, ny, nz):
+    tx, ty, tz, bx, by, bz = _onb(nx, ny, nz)
+    return (lx * tx + ly * bx + lz * nx, lx * ty + ly * by + lz * ny, lx * tz + ly * bz + lz * nz)
+
+
+@njit(**JIT)
+def _power(a, b):
+    a2 = a * a
+    s = a2 + b * b
+    return a2 / s if s > 0.0 else 0.0
+
+
+@njit(**JIT)
+def _smoothstep(x):
+    x = min(max(x, 0.0), 1.0)
+    return x * x * (3.0 - 2.0 * x)
+
+
+@njit(**JIT)
+def _eps(px, py, pz, extent):
+    m = max(abs(np.float32(px)), abs(np.float32(py)), abs(np.float32(pz)))
+    return np.float32(1e-5 * extent + 4e-6 * m + 1e-7)
+
+
+@njit(**JIT)
+def _bilinear(data, off, h, w, u, v, out):
+    x = u * w - 0.5
+    y = (1.0 - v) * h - 0.5
+    x0f = math.floor(x)
+    y0f = math.floor(y)
+    fx = x - x0f
+    fy = y - y0f
+    x0 = int(x0f) % w
+    y0 = int(y0f) % h
+    x1 = (x0 + 1) % w
+    y1 = (y0 + 1) % h
+    for c in range(3):
+        a = data[off + (y0 * w + x0) * 3 + c]
+        b = data[off + (y0 * w + x1) * 3 + c]
+        cc = data[off + (y1 * w + x0) * 3 + c]
+        d = data[off + (y1 * w + x1) * 3 + c]
+        top = a * (1.0 - fx) + b * fx
+        bot = cc * (1.0 - fx) + d * fx
+        out[c] = top * (1.0 - fy) + bot * fy
+
+
+# ----------------------------------------------------------------------------- world
+
+
+@njit(**JIT)
+def _dir_to_uv(dx, dy, dz):
+    u = (math.atan2(dy, dx) - PI) / (-2.0 * PI)
+    v = 0.5 + math.asin(min(max(dz, -1.0), 1.0)) / PI
+    return min(max(u, 0.0), 1.0), min(max(v, 0.0), 1.0)
+
+
+@njit(**JIT)
+def _apply(x, dx, dy, dz):
+    """Row vector d times the 3x3 matrix x."""
+    return (dx * x[0, 0] + dy * x[1, 0] + dz * x[2, 0],
+            dx * x[0, 1] + dy * x[1, 1] + dz * x[2, 1],
+            dx * x[0, 2] + dy * x[1, 2] + dz * x[2, 2])
+
+
+@njit(**JIT)
+def _env_eval(mode, color, img, to_map, dx, dy, dz, out):
+    if mode == 1:
+        out[0], out[1], out[2] = color[0], color[1], color[2]
+        return
+    lx, ly, lz = _apply(to_map, dx, dy, dz)
+    u, v = _dir_to_uv(lx, ly, lz)
+    h, w = img.shape[0], img.shape[1]
+    x = u * w - 0.5
+    y = (1.0 - v) * h - 0.5
+    x0f = math.floor(x)
+    y0f = math.floor(y)
+    fx = x - x0f
+    fy = y - y0f
+    x0 = int(x0f) % w
+    y0 = int(y0f) % h
+    x1 = (x0 + 1) % w
+    y1 = (y0 + 1) % h
+    for c in range(3):
+        top = img[y0, x0, c] * (1.0 - fx) + img[y0, x1, c] * fx
+        bot = img[y1, x0, c] * (1.0 - fx) + img[y1, x1, c] * fx
+        out[c] = top * (1.0 - fy) + bot * fy
+
+
+@njit(**JIT)
+def _env_pdf(mode, func, to_map, dx, dy, dz):
+    if mode == 0:
+        return 0.0
+    if mode == 1:
+        return 1.0 / (4.0 * PI)
+    lx, ly, lz = _apply(to_map, dx, dy, dz)
+    st = math.sqrt(max(0.0, 1.0 - lz * lz))
+    if st <= 0.0:
+        return 0.0
+    u, v = _dir_to_uv(lx, ly, lz)
+    h, w = func.shape[0], func.shape[1]
+    col = min(max(int(u * w), 0), w - 1)
+    row = min(max(int((1.0 - v) * h), 0), h - 1)
+    return func[row, col] / (2.0 * PI * PI * max(st, 1e-12))
+
+
+@njit(**JIT)
+def _invert(cdf, lo_i, n, u):
+    """Bin k in [0, n) of cdf[lo_i : lo_i + n + 1] containing u, and the offset in the bin."""
+    lo, hi = 0, n  # search the last k with cdf[k] <= u
+    while hi - lo > 1:
+        mid = (lo + hi) // 2
+        if cdf[lo_i + mid] <= u:
+            lo = mid
+        else:
+            hi = mid
+    k = lo
+    a = cdf[lo_i + k]
+    b = cdf[lo_i + k + 1]
+    off = (u - a) / (b - a) if b > a else 0.5
+    return k, min(max(off, 0.0), 1.0 - 1e-12)
+
+
+@njit(**JIT)
+def _env_sample(mode, func, marg, cond, from_map, u0, u1):
+    """-> (dx, dy, dz, pdf)"""
+    if mode == 1:
+        z = 1.0 - 2.0 * u0
+        r = math.sqrt(max(0.0, 1.0 - z * z))
+        phi = 2.0 * PI * u1
+        return r * math.cos(phi), r * math.sin(phi), z, 1.0 / (4.0 * PI)
+    h, w = func.shape[0], func.shape[1]
+    row, fy = _invert(marg, 0, h, u1)
+    condrow = cond[row]
+    col, fx = _invert(condrow, 0, w, u0)
+    u = (col + fx) / w
+    v = 1.0 - (row + fy) / h
+    phi = PI - 2.0 * PI * u
+    elev = (v - 0.5) * PI
+    c = math.cos(elev)
+    lx, ly, lz = c * math.cos(phi), c * math.sin(phi), math.sin(elev)
+    st = math.sqrt(max(0.0, 1.0 - lz * lz))
+    pdf = func[row, col] / (2.0 * PI * PI * max(st, 1e-12)) if st > 0.0 else 0.0
+    dx, dy, dz = _apply(from_map, lx, ly, lz)
+    return dx, dy, dz, pdf
+
+
+# ----------------------------------------------------------------------------- lights
+
+
+@njit(**JIT)
+def _light_sample(px, py, pz, us, u0, u1, kind, rad, pos, axis, ex, ey, radius, cos_half,
+                  smooth_inv, sx, sy, disk, soft, area, pmf, cdf, out):
+    """One emitter sample at p. out[0:3] wi, out[3] dist, out[4:7] L/pdf, out[7] pdf (for
+    hittable emitters), out[8] 1 if hittable. Mirrors LightSampler.sample."""
+    n = cdf.shape[0]
+    lo, hi = 0, n
+    while lo < hi:  # searchsorted(cdf, us, side="right")
+        mid = (lo + hi) // 2
+        if cdf[mid] <= us:
+            lo = mid + 1
+        else:
+            hi = mid
+    e = min(lo, n - 1)
+    k = kind[e]
+    p_sel = pmf[e]
+    wx, wy, wz, dist = 0.0, 0.0, 1.0, 0.0
+    f = 0.0  # scalar factor times rad[e]
+    hittable = 0.0
+    pdf_sa = 0.0
+    if k == POINT or k == SPOT:
+        tx_, ty_, tz_ = px - pos[e, 0], py - pos[e, 1], pz - pos[e, 2]
+        d = math.sqrt(tx_ * tx_ + ty_ * ty_ + tz_ * tz_)
+        ds = max(d, 1e-12)
+        ax, ay, az = tx_ / ds, ty_ / ds, tz_ / ds
+        r = radius[e]
+        wx, wy, wz, dist = -ax, -ay, -az, d
+        f = 1.0 / (ds * ds)
+        if r > 0.0 and soft[e] != 0:
+            t0, t1, t2, b0, b1, b2 = _onb(ax, ay, az)
+            qx, qy = _disk(u0, u1)
+            qx *= r
+            qy *= r
+            vx = pos[e, 0] + qx * t0 + qy * b0 - px
+            vy = pos[e, 1] + qx * t1 + qy * b1 - py
+            vz = pos[e, 2] + qx * t2 + qy * b2 - pz
+            dd = math.sqrt(vx * vx + vy * vy + vz * vz)
+            dm = max(dd, 1e-12)
+            wx, wy, wz = vx / dm, vy / dm, vz / dm
+            cos_l = max(-(ax * wx + ay * wy + az * wz), 0.0)
+            dist = dd
+            f = cos_l * PI * r * r / (dm * dm)
+        elif r > 0.0:
+            if ds > r:
+                cos_max = math.sqrt(max(0.0, 1.0 - (r / ds) ** 2))
+            else:
+                cos_max = -1.0
+            lx, ly, lz = _cone(u0, u1, cos_max)
+            wx, wy, wz = _to_world(lx, ly, lz, -ax, -ay, -az)
+            disc = math.sqrt(max(0.0, r * r - ds * ds * (1.0 - lz * lz)))
+            dist = ds * lz - disc if ds > r else ds * lz + disc
+            f = 2.0 * PI * (1.0 - cos_max)
+        if k == SPOT and not (r > 0.0 and soft[e] == 0 and d <= r):
+            # the cone is evaluated on the sampled ray (light point -> p); none inside a sphere
+            cos_a = -(axis[e, 0] * wx + axis[e, 1] * wy + axis[e, 2] * wz)
+            ch = cos_half[e]
+            si = smooth_inv[e]
+            if math.isinf(si):
+                att = 1.0 if cos_a > ch else 0.0
+            else:
+                att = _smoothstep((cos_a - ch) * si)
+            f *= att
+    elif k == SUN:
+        ch = cos_half[e]
+        tsx, tsy, tsz = -axis[e, 0], -axis[e, 1], -axis[e, 2]
+        dist = math.inf
+        if ch >= 1.0:
+            wx, wy, wz = tsx, tsy, tsz
+            f = 1.0
+        else:
+            lx, ly, lz = _cone(u0, u1, ch)
+            wx, wy, wz = _to_world(lx, ly, lz, tsx, tsy, tsz)
+            f = 2.0 * PI * (1.0 - ch)
+    elif k == AREA:
+        if disk[e] != 0:
+            a0, a1 = _disk(u0, u1)
+            a0 *= 0.5
+            a1 *= 0.5
+        else:
+            a0, a1 = u0 - 0.5, u1 - 0.5
+        vx = pos[e, 0] + a0 * sx[e] * ex[e, 0] + a1 * sy[e] * ey[e, 0] - px
+        vy = pos[e, 1] + a0 * sx[e] * ex[e, 1] + a1 * sy[e] * ey[e, 1] - py
+        vz = pos[e, 2] + a0 * sx[e] * ex[e, 2] + a1 * sy[e] * ey[e, 2] - pz
+        dd = max(math.sqrt(vx * vx + vy * vy + vz * vz), 1e-12)
+        wx, wy, wz, dist = vx / dd, vy / dd, vz / dd, dd
+        cos_l = -(axis[e, 0] * wx + axis[e, 1] * wy + axis[e, 2] * wz)
+        f = max(cos_l, 0.0) * area[e] / (dd * dd)
+    else:  # TRIANGLE, Heitz's low-distortion map
+        if u1 > u0:
+            b0 = u0 / 2.0
+            b1 = u1 - b0
+        else:
+            b1 = u1 / 2.0
+            b0 = u0 - b1
+        c1 = b1
+        c2 = 1.0 - b0 - b1
+        vx = pos[e, 0] + c1 * ex[e, 0] + c2 * ey[e, 0] - px
+        vy = pos[e, 1] + c1 * ex[e, 1] + c2 * ey[e, 1] - py
+        vz = pos[e, 2] + c1 * ex[e, 2] + c2 * ey[e, 2] - pz
+        dd = max(math.sqrt(vx * vx + vy * vy + vz * vz), 1e-12)
+        wx, wy, wz, dist = vx / dd, vy / dd, vz / dd, dd
+        cos_l = abs(axis[e, 0] * wx + axis[e, 1] * wy + axis[e, 2] * wz)
+        f = cos_l * area[e] / (dd * dd)
+        hittable = 1.0
+        pdf_sa = p_sel / area[e] * dd * dd / cos_l if cos_l > 0.0 else math.inf
+    out[0], out[1], out[2], out[3] = wx, wy, wz, dist
+    for c in range(3):
+        v = rad[e, c] * f / p_sel
+        out[4 + c] = v if math.isfinite(v) else 0.0
+    out[7] = pdf_sa
+    out[8] = hittable
+
+
+@njit(**JIT)
+def _triangle_pdf(tri, px, py, pz, wx, wy, wz, dist, entry_of_tri, axis, area, pmf):
+    e = entry_of_tri[tri]
+    if e < 0:
+        return 0.0
+    cos_l = abs(axis[e, 0] * wx + axis[e, 1] * wy + axis[e, 2] * wz)
+    if cos_l <= 0.0:
+        return math.inf
+    return pmf[e] / area[e] * dist * dist / cos_l
+
+
+# ----------------------------------------------------------------------------- stages
+
+
+@njit(**JIT)
+def nee_rays(P, Ns, Ng, u, extent, has_lights, kind, rad, pos, axis, ex, ey, radius, cos_half,
+             smooth_inv, sx, sy, disk, soft, area, pmf, cdf, env_mode, env_color, env_img,
+             env_func, env_marg, env_cond, env_to_map, env_from_map, org, dirs, tmax, contrib):
+    """Two shadow rays per path (light, world): rows 2i and 2i+1 of org/dirs/tmax/contrib.
+    tmax = 0 marks a ray that need not be traced (its contribution is 0)."""
+    m = P.shape[0]
+    ls = np.empty(9)
+    le = np.empty(3)
+    for i in range(m):
+        px, py, pz = P[i, 0], P[i, 1], P[i, 2]
+        nx, ny, nz = Ns[i, 0], Ns[i, 1], Ns[i, 2]
+        gx, gy, gz = Ng[i, 0], Ng[i, 1], Ng[i, 2]
+        eps = _eps(px, py, pz, extent)
+        for r in range(2):
+            j = 2 * i + r
+            tmax[j] = 0.0
+            contrib[j, 0] = contrib[j, 1] = contrib[j, 2] = 0.0
+            org[j, 0], org[j, 1], org[j, 2] = px, py, pz
+            dirs[j, 0], dirs[j, 1], dirs[j, 2] = 0.0, 0.0, 1.0
+            if r == 0:
+                if not has_lights:
+                    continue
+                _light_sample(px, py, pz, u[i, 0], u[i, 1], u[i, 2], kind, rad, pos, axis, ex, ey,
+                              radius, cos_half, smooth_inv, sx, sy, disk, soft, area, pmf, cdf, ls)
+                wx, wy, wz, dist = ls[0], ls[1], ls[2], ls[3]
+                cos = nx * wx + ny * wy + nz * wz
+                if not (cos > 0.0 and gx * wx + gy * wy + gz * wz > 0.0):
+                    continue
+                if max(ls[4], ls[5], ls[6]) <= 0.0:
+                    continue
+                c = cos / PI
+                w = _power(ls[7], c) if ls[8] > 0.0 else 1.0
+                val0, val1, val2 = ls[4] * c * w, ls[5] * c * w, ls[6] * c * w
+            else:
+                if env_mode == 0:
+                    continue
+                wx, wy, wz, pdf = _env_sample(env_mode, env_func, env_marg, env_cond, env_from_map,
+                                              u[i, 3], u[i, 4])
+                dist = math.inf
+                cos = nx * wx + ny * wy + nz * wz
+                if not (cos > 0.0 and pdf > 0.0 and gx * wx + gy * wy + gz * wz > 0.0):
+                    continue
+                c = cos / PI
+                _env_eval(env_mode, env_color, env_img, env_to_map, wx, wy, wz, le)
+                w = _power(pdf, c) * c / pdf
+                val0, val1, val2 = le[0] * w, le[1] * w, le[2] * w
+            side = 1.0 if gx * wx + gy * wy + gz * wz >= 0.0 else -1.0
+            ox, oy, oz = px + gx * side * eps, py + gy * side * eps, pz + gz * side * eps
+            ox, oy, oz = np.float32(ox), np.float32(oy), np.float32(oz)
+            if math.isfinite(dist):
+                # aim from the offset origin at the light point itself (grazing angles)
+                qx, qy, qz = px + wx * dist, py + wy * dist, pz + wz * dist
+                sxx, syy, szz = qx - ox, qy - oy, qz - oz
+                sl = math.sqrt(sxx * sxx + syy * syy + szz * szz)
+                sm = max(sl, 1e-30)
+                wx, wy, wz = sxx / sm, syy / sm, szz / sm
+                t = sl * (1.0 - 1e-5) - 4.0 * eps
+            else:
+                t = 1e30
+            if t <= 0.0:
+                continue
+            org[j, 0], org[j, 1], org[j, 2] = ox, oy, oz
+            dirs[j, 0], dirs[j, 1], dirs[j, 2] = wx, wy, wz
+            tmax[j] = t
+            contrib[j, 0], contrib[j, 1], contrib[j, 2] = val0, val1, val2
+
+
+@njit(**JIT)
+def nee_add(radiance, beta, alive, contrib, blocked, traced):
+    """radiance[alive[i]] += beta[alive[i]] * unblocked contributions of rows 2i, 2i+1.
+    traced: (2m,) bool rows that were traced; blocked: results for the traced rows, in order."""
+    m = alive.shape[0]
+    k = 0
+    for j in range(2 * m):
+        if not traced[j]:
+            continue
+        if not blocked[k]:
+            a = alive[j // 2]
+            for c in range(3):
+                radiance[a, c] += beta[a, c] * contrib[j, c]
+        k += 1
+
+
+@njit(**JIT)
+def bounce_rays(P, Ns, Ng, u, extent, org, dirs, pdf_bsdf, above):
+    m = P.shape[0]
+    for i in range(m):
+        dx, dy = _disk(u[i, 5], u[i, 6])
+        dz = math.sqrt(max(0.0, 1.0 - dx * dx - dy * dy))
+        nx, ny, nz = Ns[i, 0], Ns[i, 1], Ns[i, 2]
+        wx, wy, wz = _to_world(dx, dy, dz, nx, ny, nz)
+        pdf_bsdf[i] = max(wx * nx + wy * ny + wz * nz, 0.0) / PI
+        gd = Ng[i, 0] * wx + Ng[i, 1] * wy + Ng[i, 2] * wz
+        above[i] = gd > 0.0
+        side = 1.0 if gd >= 0.0 else -1.0
+        eps = _eps(P[i, 0], P[i, 1], P[i, 2], extent)
+        for c in range(3):
+            org[i, c] = np.float32(P[i, c] + Ng[i, c] * side * eps)
+        dirs[i, 0], dirs[i, 1], dirs[i, 2] = wx, wy, wz
+
+
+@njit(**JIT)
+def bounce_resolve(alive, u, org, dirs, pdf_bsdf, above, tri, t, hu, hv, radiance, beta,
+                   P, Ns, Ng, P_new, Ns_new, Ng_new, keep, depth, rr_depth, last,
+                   has_emissive, entry_of_tri, l_axis, l_area, l_pmf,
+                   env_mode, env_color, env_img, env_func, env_to_map,
+                   geo_n, corner_n, corner_uv, tri_mat, tri_emission, mat_base, mat_tex,
+                   tex_data, tex_off, tex_h, tex_w):
+    """World / emission found by the bounce (MIS), then move to the hit, albedo, roulette.
+    keep[i] says whether path i goes on; its new vertex is P_new[i], Ns_new[i], Ng_new[i]."""
+    m = alive.shape[0]
+    le = np.empty(3)
+    alb = np.empty(3)
+    for i in range(m):
+        keep[i] = False
+        a = alive[i]
+        wx, wy, wz = dirs[i, 0], dirs[i, 1], dirs[i, 2]
+        if not above[i]:
+            continue
+        h = tri[i]
+        if h < 0:
+            if env_mode != 0:
+                _env_eval(env_mode, env_color, env_img, env_to_map, wx, wy, wz, le)
+                w = _power(pdf_bsdf[i], _env_pdf(env_mode, env_func, env_to_map, wx, wy, wz))
+                for c in range(3):
+                    radiance[a, c] += beta[a, c] * le[c] * w
+            continue
+        th = float(t[i])
+        if has_emissive and entry_of_tri[h] >= 0:
+            pl = _triangle_pdf(h, P[i, 0], P[i, 1], P[i, 2], wx, wy, wz, th, entry_of_tri,
+                               l_axis, l_area, l_pmf)
+            w = _power(pdf_bsdf[i], pl)
+            for c in range(3):
+                radiance[a, c] += beta[a, c] * tri_emission[h, c] * w
+        if last:
+            continue
+        hx = float(org[i, 0]) + wx * th
+        hy = float(org[i, 1]) + wy * th
+        hz = float(org[i, 2]) + wz * th
+        b1 = float(hu[i])
+        b2 = float(hv[i])
+        b0 = 1.0 - b1 - b2
+        gx, gy, gz = geo_n[h, 0], geo_n[h, 1], geo_n[h, 2]
+        if gx * wx + gy * wy + gz * wz > 0.0:
+            gx, gy, gz = -gx, -gy, -gz
+        sx_ = b0 * corner_n[h, 0, 0] + b1 * corner_n[h, 1, 0] + b2 * corner_n[h, 2, 0]
+        sy_ = b0 * corner_n[h, 0, 1] + b1 * corner_n[h, 1, 1] + b2 * corner_n[h, 2, 1]
+        sz_ = b0 * corner_n[h, 0, 2] + b1 * corner_n[h, 1, 2] + b2 * corner_n[h, 2, 2]
+        ln = math.sqrt(sx_ * sx_ + sy_ * sy_ + sz_ * sz_)
+        if ln > 0.0:
+            sx_, sy_, sz_ = sx_ / ln, sy_ / ln, sz_ / ln
+        if sx_ * gx + sy_ * gy + sz_ * gz < 0.0:
+            sx_, sy_, sz_ = -sx_, -sy_, -sz_
+        mat = tri_mat[h]
+        alb[0], alb[1], alb[2] = mat_base[mat, 0], mat_base[mat, 1], mat_base[mat, 2]
+        tx = mat_tex[mat]
+        if tx >= 0:
+            uu = b0 * corner_uv[h, 0, 0] + b1 * corner_uv[h, 1, 0] + b2 * corner_uv[h, 2, 0]
+            vv = b0 * corner_uv[h, 0, 1] + b1 * corner_uv[h, 1, 1] + b2 * corner_uv[h, 2, 1]
+            _bilinear(tex_data, tex_off[tx], tex_h[tx], tex_w[tx], uu, vv, le)
+            for c in range(3):
+                alb[c] *= le[c]
+        for c in range(3):
+            beta[a, c] *= alb[c]
+        if depth + 1 >= rr_depth:
+            q = min(max(beta[a, 0], beta[a, 1], beta[a, 2]), 0.95)
+            if not (u[i, 7] < q):
+                continue
+            for c in range(3):
+                beta[a, c] /= q
+        keep[i] = True
+        P_new[i, 0], P_new[i, 1], P_new[i, 2] = hx, hy, hz
+        Ns_new[i, 0], Ns_new[i, 1], Ns_new[i, 2] = sx_, sy_, sz_
+        Ng_new[i, 0], Ng_new[i, 1], Ng_new[i, 2] = gx, gy, gz

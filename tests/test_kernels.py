@@ -1,0 +1,114 @@
+"""The compiled kernels compute what the numpy reference computes.
+
+Same scene, same texels, same sample numbers: per-path estimates agree to rounding (float32
+ray origins are formed in slightly different order, so a rare path may take another branch).
+"""
+
+import numpy as np
+import pytest
+
+from baker.accel import Accel
+from baker.charts import build_atlas
+from baker.envmap import Environment
+from baker.integrators.path import FastPathIntegrator, PathIntegrator, PathSettings, SurfacePoints
+from baker.lights import LightSampler
+from baker.obj import load_obj
+from baker.pipeline import _take
+from baker.raster import rasterize, sample_points
+from baker.sampling import TexelSampler
+from baker.scene import Light, World
+
+from _scenes import mat4
+from conftest import CORNELL_OBJ
+
+
+def cornell_with_everything():
+    """The Cornell box plus one light of every kind and a rotated sparse environment map."""
+    from dataclasses import replace
+
+    sc = load_obj(CORNELL_OBJ)
+    rot = np.array([[1, 0, 0], [0, 0, 1], [0, -1, 0.0]])  # -Z -> +Y... any orientation will do
+    lights = (
+        Light("pt", "POINT", (1, 0.9, 0.8), 20.0, mat4([0.3, 1.5, 0.2]), radius=0.05),
+        Light("sph", "POINT", (0.5, 1, 0.5), 10.0, mat4([-0.4, 1.2, 0.3]), radius=0.1, soft_falloff=False),
+        Light("spot", "SPOT", (1, 1, 1), 40.0, mat4([0, 1.9, 0], np.diag([1, -1, -1.0]) @ rot),
+              spot_size=1.0, spot_blend=0.4),
+        Light("sun", "SUN", (1, 1, 0.9), 2.0, mat4([0, 5, 0], rot), angle=0.1),
+        Light("area", "AREA", (1, 1, 1), 30.0, mat4([0.2, 1.8, -0.3], rot), shape="ELLIPSE", size=0.3, size_y=0.2),
+        Light("rect", "AREA", (1, 1, 1), 30.0, mat4([-0.2, 1.8, 0.3], rot), shape="RECTANGLE", size=0.3, size_y=0.1),
+    )
+    img = np.full((8, 16, 3), 0.1, np.float32)
+    img[2, 3] = 30.0
+    return replace(sc, lights=lights, world=World(texture=0, strength=0.5, rotation=(0.2, 0.4, -0.3)),
+                   textures=(img,))
+
+
+@pytest.mark.parametrize("bounces", [0, 3])
+def test_trace_matches_reference(bounces):
+    sc = cornell_with_everything()
+    atlas = build_atlas(sc)
+    sc = sc.with_lightmap_uvs(atlas.uvs, atlas.object_atlas)
+    tx = rasterize(sc, atlas, 0)
+    idx = np.arange(0, len(tx), max(1, len(tx) // 3000))
+    spp = 8
+    texel = np.repeat(np.arange(len(idx)), spp)
+    s = np.tile(np.arange(spp), len(idx))
+    sampler = TexelSampler(idx.astype(np.int64), spp, 2 + 8 * (bounces + 1), seed=5)
+    jit = sampler.get(texel, s, 0, 2)
+    pos, nrm, _ = sample_points(sc, atlas, _take(tx, idx[texel]), jit)
+    pts = SurfacePoints(pos.astype(np.float64), nrm.astype(np.float64),
+                        tx.geo_normal[idx[texel]].astype(np.float64))
+    acc = Accel(sc.positions, sc.triangles, threads=1)
+    ls, env = LightSampler(sc), Environment(sc)
+    ps = PathSettings(samples=spp, bounces=bounces)
+    ref = PathIntegrator(sc, acc, ls, env).trace(pts, sampler, texel, s, ps)
+    fast = FastPathIntegrator(sc, acc, ls, env).trace(pts, sampler, texel, s, ps)
+    assert ref.shape == fast.shape and np.isfinite(fast).all()
+    close = np.isclose(fast, ref, rtol=1e-6, atol=1e-9).all(axis=1)
+    assert close.mean() > 0.995, f"only {close.mean():.4f} of paths agree"
+    assert np.isclose(fast.sum(), ref.sum(), rtol=2e-3)
+    assert ref.sum() > 0
+
+
+def test_light_sampling_matches_reference():
+    from baker.integrators import kernels as K
+
+    sc = cornell_with_everything()
+    ls = LightSampler(sc)
+    env = Environment(sc)
+    acc = Accel(sc.positions, sc.triangles)
+    tb = K.Tables.build(sc, acc, ls, env)
+    rng = np.random.default_rng(0)
+    n = 500
+    p = rng.uniform([-1, 0, -1], [1, 2, 1], (n, 3))
+    u = rng.random((n, 3))
+    ref = ls.sample(p, u[:, 0], u[:, 1:])
+    out = np.empty(9)
+    for i in range(n):
+        K._light_sample(p[i, 0], p[i, 1], p[i, 2], u[i, 0], u[i, 1], u[i, 2], *tb.light_args(), out)
+        assert np.allclose(out[:3], ref.wi[i], atol=1e-9)
+        assert np.isclose(out[3], ref.dist[i]) or (np.isinf(out[3]) and np.isinf(ref.dist[i]))
+        assert np.allclose(out[4:7], ref.weight[i], rtol=1e-9, atol=1e-12)
+        assert bool(out[8]) == bool(ref.hittable[i])
+        if ref.hittable[i]:
+            assert np.isclose(out[7], ref.pdf[i], rtol=1e-9)
+
+
+def test_environment_matches_reference():
+    from baker.integrators import kernels as K
+
+    sc = cornell_with_everything()
+    env = Environment(sc)
+    tb = K.Tables.build(sc, Accel(sc.positions, sc.triangles), LightSampler(sc), env)
+    rng = np.random.default_rng(1)
+    u = rng.random((300, 2))
+    d_ref, pdf_ref = env.sample(u)
+    le = np.empty(3)
+    for i in range(len(u)):
+        dx, dy, dz, pdf = K._env_sample(tb.env_mode, tb.env_func, tb.env_marg, tb.env_cond, tb.env_from_map,
+                                       u[i, 0], u[i, 1])
+        assert np.allclose([dx, dy, dz], d_ref[i], atol=1e-9)
+        assert np.isclose(pdf, pdf_ref[i], rtol=1e-9)
+        assert np.isclose(K._env_pdf(tb.env_mode, tb.env_func, tb.env_to_map, dx, dy, dz), pdf_ref[i], rtol=1e-6)
+        K._env_eval(tb.env_mode, tb.env_color, tb.env_img, tb.env_to_map, dx, dy, dz, le)
+        assert np.allclose(le, env.eval(d_ref[i:i + 1])[0], rtol=1e-9)
