@@ -3,11 +3,14 @@ importance sampling.
 
 Directions map to the image as Blender's Environment Texture does (equirectangular):
 ``u = (atan2(y, x) - pi) / (-2 pi)``, ``v = 0.5 + asin(z) / pi`` (zenith at the top row, v = 1;
-image row 0 is the top). The Mapping node's Euler XYZ rotation R rotates the texture
-coordinate: the map is looked up at R^-1 d.
+image row 0 is the top) -- confirmed against Cycles 4.5 (CYCLES_NOTES.md). ``World.rotation``
+is the Euler XYZ rotation R of a Mapping node of type Point (Blender's default), which
+rotates the texture coordinate: the map is looked up at R d (Cycles' svm_mapping:
+``rotate(vector * scale) + location``), so the picture appears turned by R^-1. A Texture-type
+Mapping node (lookup at R^-1 d) is converted to the equivalent Point rotation on extraction.
 
-Sampling: a 2D piecewise-constant distribution over the pixels, weighted by luminance x sin(theta)
-(the solid angle of a row), inverted with cumulative tables and binary search; a direction's
+Sampling: a 2D piecewise-constant distribution over half-pixel sub-cells, weighted by the mean of
+the bilinearly interpolated luminance over each (`bilinear_subcell_means`) x sin(theta), inverted with cumulative tables and binary search; a direction's
 solid-angle pdf is p(u, v) / (2 pi^2 sin(theta)).
 """
 
@@ -63,6 +66,27 @@ def check_map(img: np.ndarray, what: str = "environment map") -> np.ndarray:
     return img
 
 
+def bilinear_subcell_means(img: np.ndarray) -> np.ndarray:
+    """(H, W) -> (2H, 2W): the mean of the bilinear interpolant that `Environment.eval` returns
+    (wrapping like `baker.shading.bilinear`) over each half-pixel sub-cell. A sub-cell lies
+    between one pixel centre and a pixel edge, so its mean is 3/4 of that pixel plus 1/4 of the
+    neighbour across the edge, per axis; it is zero exactly where the interpolant is.
+
+    Sampling by raw pixels would give a dark pixel next to a tiny bright sun (Blender's city.exr
+    has a pixel of 35 456) a tiny pdf although the interpolant there is up to half the sun: an
+    unbiased but heavy-tailed estimator that is usually low (measured: -1 % against Cycles on a
+    face that sees the sky). On sub-cells, L / pdf is within a factor 4 of its mean in each.
+    """
+    a = np.asarray(img, np.float64)
+    out = np.empty((a.shape[0], 2 * a.shape[1]))
+    out[:, 0::2] = 0.75 * a + 0.25 * np.roll(a, 1, axis=1)
+    out[:, 1::2] = 0.75 * a + 0.25 * np.roll(a, -1, axis=1)
+    res = np.empty((2 * a.shape[0], out.shape[1]))
+    res[0::2] = 0.75 * out + 0.25 * np.roll(out, 1, axis=0)
+    res[1::2] = 0.75 * out + 0.25 * np.roll(out, -1, axis=0)
+    return res
+
+
 class Distribution2D:
     """Piecewise-constant density on [0,1]^2 over an (H, W) grid of non-negative weights,
     row 0 at v = 1 (the top), as images are stored.
@@ -82,6 +106,7 @@ class Distribution2D:
         self.marginal_cdf = np.concatenate([[0.0], np.cumsum(row_sum)]) / self.total
         safe = np.where(row_sum > 0, row_sum, 1.0)
         self.cond_cdf = np.concatenate([np.zeros((self.h, 1)), np.cumsum(w, axis=1)], axis=1) / safe[:, None]
+        self._flat_cdf = (self.cond_cdf + 2.0 * np.arange(self.h)[:, None]).ravel()
 
     @staticmethod
     def _invert(cdf: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -97,9 +122,20 @@ class Distribution2D:
         off = np.where(width > 0, (u - lo) / np.where(width > 0, width, 1.0), 0.5)
         return k, np.clip(off, 0.0, 1.0 - 1e-12)
 
+    def _invert_rows(self, row: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """`_invert` on the conditional cdf of each sample's row, by one binary search in the
+        rows' cdfs laid end to end (row r's values shifted by 2 r, so the whole is sorted)."""
+        k_max = self.cond_cdf.shape[1] - 2
+        pos = np.searchsorted(self._flat_cdf, 2.0 * row + u, side="right") - 1
+        k = np.clip(pos - row * self.cond_cdf.shape[1], 0, k_max)
+        lo, hi = self.cond_cdf[row, k], self.cond_cdf[row, k + 1]
+        width = hi - lo
+        off = np.where(width > 0, (u - lo) / np.where(width > 0, width, 1.0), 0.5)
+        return k, np.clip(off, 0.0, 1.0 - 1e-12)
+
     def sample(self, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         row, fy = self._invert(self.marginal_cdf, u[:, 1])
-        col, fx = self._invert(self.cond_cdf[row], u[:, 0])
+        col, fx = self._invert_rows(row, u[:, 0])
         uv = np.column_stack([(col + fx) / self.w, 1.0 - (row + fy) / self.h])
         return uv, self.func[row, col]
 
@@ -128,18 +164,20 @@ class Environment:
             img = check_map(scene.textures[w.texture]).astype(np.float64)
             self.image = img * self.strength
             h, wd = img.shape[:2]
-            theta = (np.arange(h) + 0.5) / h * np.pi  # row 0 = zenith
-            self.dist = Distribution2D((self.image @ LUMA) * np.sin(theta)[:, None])
+            theta = (np.arange(2 * h) + 0.5) / (2 * h) * np.pi  # sub-rows; row 0 = zenith
+            self.dist = Distribution2D(bilinear_subcell_means(self.image @ LUMA) * np.sin(theta)[:, None])
             self.black = self.dist.empty
         else:
             self.black = not self.color.any()
-        self.rot = euler_xyz_matrix(w.rotation) if any(w.rotation) else None
+        # rot: map -> world (what compiled kernels read too). The Mapping node looks the map up
+        # at R d, so the picture is turned by R^-1: rot = R^T, and a lookup is at rot^T d = R d.
+        self.rot = euler_xyz_matrix(w.rotation).T if any(w.rotation) else None
 
     def _to_map(self, d: np.ndarray) -> np.ndarray:
-        return d if self.rot is None else d @ self.rot  # R^-1 d for row vectors = d @ R
+        return d if self.rot is None else d @ self.rot  # rot^-1 d = rot^T d for row vectors
 
     def _from_map(self, d: np.ndarray) -> np.ndarray:
-        return d if self.rot is None else d @ self.rot.T
+        return d if self.rot is None else d @ self.rot.T  # rot m
 
     def eval(self, dirs: np.ndarray) -> np.ndarray:
         """(N,3) unit world directions -> (N,3) radiance."""

@@ -84,9 +84,16 @@ def test_chi2_one_lit_pixel():
     img[2, 5] = 100.0
     env = env_with(img)
     assert chi2_sphere(env, n_t=8, n_p=16) > ALPHA
-    d, _ = env.sample(np.random.default_rng(0).random((1000, 2)))
+    d, _ = env.sample(np.random.default_rng(0).random((4000, 2)))
     uv = direction_to_uv(d)
-    assert np.all((uv[:, 0] * 16).astype(int) == 5) and np.all(((1 - uv[:, 1]) * 8).astype(int) == 2)
+    col, row = (uv[:, 0] * 16).astype(int), ((1 - uv[:, 1]) * 8).astype(int)
+    # the bilinear interpolant that eval returns is non-zero up to the centres of the 8 pixels
+    # around the lit one; the pdf follows its means over half-pixel sub-cells, so every sample
+    # lands where eval > 0, and (3/4)^2 of them inside the lit pixel
+    assert np.all(np.abs(col - 5) <= 1) and np.all(np.abs(row - 2) <= 1)
+    assert np.all(env.eval(d)[:, 0] > 0)
+    centre = np.mean((col == 5) & (row == 2))
+    assert abs(centre - 0.75 ** 2) < 0.03
 
 
 def test_chi2_three_by_two_map():
@@ -105,11 +112,14 @@ def test_rotation_moves_lookup():
     img = np.zeros((4, 8, 3))
     img[:, 4] = 1.0  # column around u = 0.5..0.625: direction near +X
     env = env_with(img)
-    env_r = env_with(img, rotation=(0.0, 0.0, np.pi / 2))  # texture rotated 90 degrees about Z
+    env_r = env_with(img, rotation=(0.0, 0.0, np.pi / 2))  # Mapping (Point) 90 degrees about Z
     d = uv_to_direction(np.array([[4.5 / 8, 0.5]]))
     rz = np.array([[0, -1, 0], [1, 0, 0], [0, 0, 1.0]])
     assert env.eval(d)[0, 0] > 0.9
-    assert env_r.eval(d @ rz.T)[0, 0] > 0.9 and env_r.eval(d)[0, 0] < 0.1
+    # Cycles looks the map up at R w, so the feature at map direction d shows at w = R^-1 d
+    # (measured against Cycles 4.5: tests/test_cycles_lights.py, CYCLES_NOTES.md)
+    assert env_r.eval(d @ rz)[0, 0] > 0.9 and env_r.eval(d)[0, 0] < 0.1
+    assert env_r.eval(d @ rz.T)[0, 0] < 0.1
 
 
 def test_all_black_map_is_black_and_never_sampled():

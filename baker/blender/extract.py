@@ -521,9 +521,48 @@ class _Reader:
         rotation = (0.0, 0.0, 0.0)
         mp, _ = _follow(env.inputs["Vector"])
         if mp is not None and mp.type == "MAPPING":
-            rotation = _rgb(mp.inputs["Rotation"].default_value)
+            rotation = _mapping_rotation(mp, world.name)
         return World(color=(1.0, 1.0, 1.0), strength=strength, texture=self.texture(env.image),
                      rotation=rotation)
+
+
+def _euler_xyz_of(R: np.ndarray) -> tuple[float, float, float]:
+    """Euler XYZ angles (Blender's R = Rz Ry Rx) of a rotation matrix."""
+    y = math.asin(max(-1.0, min(1.0, -float(R[2, 0]))))
+    if abs(R[2, 0]) < 1 - 1e-9:
+        x = math.atan2(float(R[2, 1]), float(R[2, 2]))
+        z = math.atan2(float(R[1, 0]), float(R[0, 0]))
+    else:  # gimbal lock: put it all in x
+        x, z = math.atan2(-float(R[1, 2]), float(R[1, 1])), 0.0
+    return (x, y, z)
+
+
+def _mapping_rotation(mp, world_name: str) -> tuple[float, float, float]:
+    """The Point-type Euler rotation equivalent to a world Mapping node (the map is looked up
+    at R d; Cycles' svm_mapping). Location, non-uniform or negative scale and linked inputs
+    change the lookup in ways World does not describe: refused."""
+    from ..envmap import euler_xyz_matrix
+
+    subject = f'world "{world_name}"'
+    for name in ("Location", "Rotation", "Scale"):
+        sock = mp.inputs.get(name)
+        if sock is not None and sock.is_linked:
+            raise InputError(f"the Mapping node's {name} input is linked", subject=subject,
+                             fix="use a constant rotation on the Mapping node", code="E-BAD-WORLD")
+    kind = mp.vector_type
+    rot = _rgb(mp.inputs["Rotation"].default_value)
+    if kind in ("POINT", "TEXTURE") and any(abs(v) > 0 for v in mp.inputs["Location"].default_value):
+        raise InputError("the Mapping node has a location offset", subject=subject,
+                         fix="set the Mapping node's Location to 0", code="E-BAD-WORLD")
+    sc = _rgb(mp.inputs["Scale"].default_value)
+    if not (sc[0] > 0 and math.isclose(sc[0], sc[1], rel_tol=1e-6)
+            and math.isclose(sc[0], sc[2], rel_tol=1e-6)):
+        raise InputError(f"the Mapping node's scale {sc} is not uniform and positive",
+                         subject=subject, fix="set the Mapping node's Scale to (1, 1, 1)",
+                         code="E-BAD-WORLD")
+    if kind == "TEXTURE":  # looked up at R^-1 d
+        return _euler_xyz_of(euler_xyz_matrix(rot).T)
+    return rot  # POINT, VECTOR, NORMAL: R d
 
 
 # ----------------------------------------------------------------------------- lights, cameras
@@ -558,6 +597,13 @@ def _light(ob) -> Light:
         kw["radius"] = float(L.shadow_soft_size)
         kw["soft_falloff"] = bool(getattr(L, "use_soft_falloff", True))
         if L.type == "SPOT":
+            if not np.allclose(scale, scale[0], rtol=1e-6):
+                # Cycles scales the cone with the object (spot.h: the ray in scaled axes): an
+                # elliptical cone that Light does not describe
+                raise InputError(f"spot light with non-uniform scale {tuple(np.round(scale, 4))}",
+                                 subject=f'light "{ob.name}"',
+                                 fix="apply a uniform scale to the light object",
+                                 code="E-BAD-LIGHT")
             kw["spot_size"] = float(L.spot_size)
             kw["spot_blend"] = float(L.spot_blend)
     elif L.type == "SUN":
