@@ -15,37 +15,10 @@ pytest.importorskip("bpy")
 import baker  # noqa: E402
 from baker.blender.cycles import bake_diffuse  # noqa: E402
 
+from _cycles_ref import compared_texels, per_object, texel_values  # noqa: E402
 from conftest import CORNELL_BLEND  # noqa: E402
 
 pytestmark = [pytest.mark.blender, pytest.mark.cycles]
-LUMA = np.array([0.2126, 0.7152, 0.0722])
-
-
-def compared_texels(res):
-    tx = res.texels[0]
-    sc = res.scene
-    em = sc.triangle_emission().max(axis=1) > 0
-    pts = sc.triangle_positions()[em].reshape(-1, 3)
-    lo, hi = pts.min(0), pts.max(0)
-    p = tx.position.astype(np.float64)
-    gap = np.linalg.norm(np.maximum(0, np.maximum(lo - p, p - hi)), axis=1)
-    near = gap < 2 * tx.world_size
-    return tx.valid & ~tx.moved & tx.center_inside & (tx.coverage > 0.999) & ~near
-
-
-def per_object(res, ref):
-    tx = res.texels[0]
-    ok = compared_texels(res)
-    b = res.lightmaps[0].reshape(-1, 3)[tx.pixel] @ LUMA
-    c = ref[0].reshape(-1, 3)[tx.pixel] @ LUMA
-    obj = res.scene.tri_object[tx.triangle]
-    out = {}
-    for i, o in enumerate(res.scene.objects):
-        m = ok & (obj == i)
-        if m.sum() > 100 and c[m].sum() > 0:
-            out[o.name] = (b[m].sum() / c[m].sum() - 1.0,
-                           np.sqrt(np.mean((b[m] - c[m]) ** 2)) / c[m].mean(), int(m.sum()))
-    return out
 
 
 @pytest.fixture(scope="module")
@@ -76,8 +49,7 @@ def test_direct_light_noise_is_reasonable(direct_only):
     res, ref = direct_only
     tx = res.texels[0]
     ok = compared_texels(res)
-    b = res.lightmaps[0].reshape(-1, 3)[tx.pixel] @ LUMA
-    c = ref[0].reshape(-1, 3)[tx.pixel] @ LUMA
+    b, c = texel_values(res, ref)
     obj = res.scene.tri_object[tx.triangle]
     for i, o in enumerate(res.scene.objects):
         m = ok & (obj == i) & (c > 0)
