@@ -1,0 +1,491 @@
+"""Benchmark baker against raw Embree and against Cycles, scene by scene (not a test).
+
+    python scripts/bench.py [--scenes cornell,room,courtyard,props] [--samples N] [--quick]
+                            [--ref-samples N] [--no-cycles] [--json FILE]
+
+For each scene (blend_files/*.blend, built by scripts/make_blend_files.py), in one run:
+
+1. **baker**: one full bake, default settings (or ``--samples``), written to a temporary folder
+   with a fresh chart cache (a cold first bake): wall time of the ``baker.bake`` call
+   (load, charts, texels, path tracing, post, writing the outputs), texels, rays (the
+   manifest's count), rays/s over the whole bake and over the path-tracing stage alone. The
+   Embree wrapper is instrumented (``Accel.intersect`` / ``Accel.occluded`` wrapped) to count
+   closest-hit and shadow rays separately and the seconds spent inside those calls.
+2. **raw Embree**: the same number of rays, in the same closest-hit / shadow proportion, on the
+   same triangles, from a pool of pre-generated rays (cosine-distributed directions from
+   baker's texel points and from the points those rays hit; shadow rays from the same points
+   to light samples from baker's light and world samplers, finite lengths for lights, infinite
+   for suns and the world). Timed two ways: straight ``EmbreeScene.run`` calls in batches of
+   ``--batch`` rays from 2 threads (the ceiling), and through ``baker.accel.Accel`` (its thin
+   wrapper, 2 threads). Ratio = baker's rays/s / raw rays/s (target >= 0.6).
+3. **Cycles**: the Cycles Diffuse bake (Direct + Indirect, Color off, adaptive sampling off, no
+   clamping, same bounce limit as baker) on baker's ``LightmapUV`` layer of the lightmapped
+   .blend. A reference of two seeds at ``--ref-samples`` each; baker's and Cycles' errors are
+   RMSEs against the two seeds' mean over the compared texels (those the two bakers rasterise
+   alike, away from emitters: tests/test_cycles_cornell.py), with the reference's own noise
+   variance, estimated as mean((R1 - R2)^2) / 4, subtracted from every mean squared error.
+   Cycles at two sample counts gives RMSE = k / sqrt(spp) (fitted with the slope fixed at
+   -1/2; the free slope is printed as a check) and time = a + b spp; the spp and the time
+   Cycles needs to reach baker's RMSE follow, and speedup = that time / baker's wall time
+   (target >= 10).
+
+Blender's C-level chatter (Fra:, Read blend:) is sent to /dev/null around every bpy call;
+progress goes to stderr; the table is printed last.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import os
+import sys
+import tempfile
+import threading
+import time
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+SCENES = {"cornell": "cornell_box", "room": "room_door_ajar", "courtyard": "courtyard_hdri",
+          "props": "props_floor"}
+LUMA = np.array([0.2126, 0.7152, 0.0722])
+
+
+def log(msg: str) -> None:
+    print(f"[bench {time.strftime('%H:%M:%S')}] {msg}", file=sys.stderr, flush=True)
+
+
+@contextlib.contextmanager
+def quiet_stdout():
+    """Send C-level stdout (Cycles' Fra: lines, Blender's Info) to /dev/null."""
+    sys.stdout.flush()
+    saved = os.dup(1)
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(devnull, 1)
+        yield
+    finally:
+        sys.stdout.flush()
+        os.dup2(saved, 1)
+        os.close(saved)
+        os.close(devnull)
+
+
+# ----------------------------------------------------------------------------- instrumentation
+
+class AccelMeter:
+    """Wraps baker.accel.Accel.intersect / occluded: ray counts and seconds inside the calls
+    (summed over the calling threads)."""
+
+    def __init__(self):
+        from baker import accel
+
+        self.cls = accel.Accel
+        self.orig = {n: getattr(self.cls, n) for n in ("intersect", "occluded")}
+        self.lock = threading.Lock()
+        self.rays = {"intersect": 0, "occluded": 0}
+        self.seconds = {"intersect": 0.0, "occluded": 0.0}
+        self.calls = 0
+
+    def __enter__(self):
+        meter = self
+
+        def wrap(name):
+            fn = meter.orig[name]
+
+            def wrapped(self, origins, *a, **kw):
+                t = time.perf_counter()
+                try:
+                    return fn(self, origins, *a, **kw)
+                finally:
+                    dt = time.perf_counter() - t
+                    with meter.lock:
+                        meter.rays[name] += len(origins)
+                        meter.seconds[name] += dt
+                        meter.calls += 1
+            return wrapped
+
+        for n in self.orig:
+            setattr(self.cls, n, wrap(n))
+        return self
+
+    def __exit__(self, *exc):
+        for n, fn in self.orig.items():
+            setattr(self.cls, n, fn)
+
+
+# ----------------------------------------------------------------------------- 1. baker
+
+def run_baker(blend: Path, work: Path, samples: int | None, threads: int | None):
+    import baker
+
+    settings = {}
+    if samples is not None:
+        settings["samples"] = samples
+    if threads is not None:
+        settings["threads"] = threads
+    os.environ["BAKER_CACHE_DIR"] = str(work / "chart-cache")  # cold: no cached charts
+    with AccelMeter() as meter, quiet_stdout():
+        t = time.perf_counter()
+        res = baker.bake(blend, out=work / "bake", **settings)
+        wall = time.perf_counter() - t
+    st = res.manifest["stats"]
+    stages = st.get("stage_seconds") or {}
+    trace_s = stages.get("bake")
+    return res, {
+        "wall_s": wall, "manifest_s": st.get("seconds"), "texels": int(st["texels"]),
+        "samples": int(st.get("samples", samples or 0)), "rays": int(st["rays"]),
+        "rays_per_s": st["rays"] / wall, "stage_s": stages,
+        "trace_rays_per_s": st["rays"] / trace_s if trace_s else None,
+        "accel_rays": dict(meter.rays), "accel_calls": meter.calls,
+        "accel_thread_s": dict(meter.seconds),
+        "atlases": [list(s) for s in res.atlas.sizes],
+        "triangles": int(res.scene.num_triangles),
+    }
+
+
+# ----------------------------------------------------------------------------- 2. raw Embree
+
+def cosine_dirs(n_: np.ndarray, rng) -> np.ndarray:
+    """(N,3) cosine-distributed unit directions about unit normals n_."""
+    u1, u2 = rng.random(len(n_)), rng.random(len(n_))
+    r, phi = np.sqrt(u1), 2 * np.pi * u2
+    local = np.column_stack([r * np.cos(phi), r * np.sin(phi), np.sqrt(np.maximum(0, 1 - u1))])
+    a = np.where(np.abs(n_[:, 0:1]) > 0.9, [[0.0, 1.0, 0.0]], [[1.0, 0.0, 0.0]])
+    t = np.cross(n_, a)
+    t /= np.linalg.norm(t, axis=1, keepdims=True)
+    b = np.cross(n_, t)
+    return local[:, :1] * t + local[:, 1:2] * b + local[:, 2:3] * n_
+
+
+def ray_pools(res, accel, n_pool: int, seed: int = 7):
+    """Closest-hit rays (o, d) and shadow rays (o, d, tmax) like baker's: cosine rays from
+    texel points and from their hit points; shadow rays from the same points to light and
+    world samples. float32, contiguous."""
+    rng = np.random.default_rng(seed)
+    scene = res.scene
+    pos, nrm = [], []
+    for tx in res.texels:
+        v = np.flatnonzero(tx.valid)
+        pos.append(tx.position[v].astype(np.float64))
+        nrm.append(tx.geo_normal[v].astype(np.float64))
+    pos, nrm = np.concatenate(pos), np.concatenate(nrm)
+    pick = rng.integers(0, len(pos), n_pool)
+    p0, n0 = pos[pick], nrm[pick]
+    d0 = cosine_dirs(n0, rng)
+    o0 = accel.offset_origins(p0, n0, d0)
+    tri, t, _, _ = accel.intersect(o0, d0)
+    hit = tri >= 0
+    # second generation: from the hit points, facing the incoming ray
+    p1 = o0[hit].astype(np.float64) + d0[hit] * t[hit, None]
+    n1 = accel.geo_normals[tri[hit]].astype(np.float64)
+    n1 = np.where((np.einsum("ij,ij->i", n1, d0[hit]) > 0)[:, None], -n1, n1)
+    pts = np.concatenate([p0, p1])
+    nn = np.concatenate([n0, n1])
+    sel = rng.permutation(len(pts))[:n_pool]
+    pts, nn = pts[sel], nn[sel]
+    d = cosine_dirs(nn, rng)
+    io, idir = accel.offset_origins(pts, nn, d), d.astype(np.float32)
+
+    # shadow rays: half to the lights, half to the world (where each exists)
+    wi = cosine_dirs(nn, rng)
+    dist = np.full(n_pool, np.inf)
+    try:
+        from baker.envmap import Environment
+        from baker.lights import LightSampler
+
+        lights, env = LightSampler(scene), Environment(scene)
+        use_l = np.zeros(n_pool, bool)
+        if not lights.empty:
+            use_l = rng.random(n_pool) < (0.5 if not env.black else 1.0)
+            if use_l.any():
+                ls = lights.sample(pts[use_l], rng.random(use_l.sum()), rng.random((use_l.sum(), 2)))
+                wi[use_l], dist[use_l] = ls.wi, ls.dist
+        if not env.black and (~use_l).any():
+            w, _ = env.sample(rng.random(((~use_l).sum(), 2)))
+            wi[~use_l] = w
+        shadow_kind = "light/world samples"
+    except Exception as e:  # the samplers' API changed: keep going with cosine directions
+        shadow_kind = f"cosine directions (light sampler failed: {type(e).__name__})"
+    so = accel.offset_origins(pts, nn, wi)
+    tmax = np.where(np.isfinite(dist), dist * (1 - 1e-5), 1e30).astype(np.float32)
+    return (np.ascontiguousarray(io), np.ascontiguousarray(idir),
+            np.ascontiguousarray(so), np.ascontiguousarray(wi, np.float32),
+            np.ascontiguousarray(tmax)), shadow_kind
+
+
+def run_raw(res, baker_stats, threads: int, batch: int, pool_max: int):
+    from embreex import mesh_construction, rtcore_scene
+
+    from baker.accel import Accel
+
+    scene = res.scene
+    n_i, n_s = baker_stats["accel_rays"]["intersect"], baker_stats["accel_rays"]["occluded"]
+    total = baker_stats["rays"]
+    if n_i + n_s == 0:
+        n_i, n_s = total, 0
+    frac_i = n_i / (n_i + n_s)
+    want_i = int(round(total * frac_i))
+    want_s = total - want_i
+    accel = Accel(scene.positions, scene.triangles, threads=threads)
+    try:
+        pool = min(pool_max, max(want_i, want_s, 1))
+        (io, idir, so, sdir, stmax), shadow_kind = ray_pools(res, accel, pool)
+
+        # a fresh EmbreeScene, as Accel builds it
+        t = time.perf_counter()
+        es = rtcore_scene.EmbreeScene()
+        tri_pos = np.ascontiguousarray(np.asarray(scene.positions, np.float32)[scene.triangles])
+        mesh_construction.TriangleMesh(es, tri_pos)
+        es.run(io[:1], idir[:1], output=1)  # the BVH is committed on the first query
+        build_s = time.perf_counter() - t
+
+        def jobs(want):
+            out, done = [], 0
+            while done < want:
+                a = done % pool
+                b = min(a + batch, pool, a + want - done)
+                out.append((a, b))
+                done += b - a
+            return out
+
+        ji, js = jobs(want_i), jobs(want_s)
+
+        def isect(ab):
+            a, b = ab
+            es.run(io[a:b], idir[a:b], output=1)
+
+        def occl(ab):
+            a, b = ab
+            es.run(so[a:b], sdir[a:b], dists=stmax[a:b].copy(), query="OCCLUDED")
+
+        with ThreadPoolExecutor(threads) as ex:
+            t = time.perf_counter()
+            list(ex.map(isect, ji))
+            t_i = time.perf_counter() - t
+            t = time.perf_counter()
+            list(ex.map(occl, js))
+            t_s = time.perf_counter() - t
+        run_s = t_i + t_s
+
+        # the same rays through baker's Accel (whole pools per call; it chunks and threads)
+        t_acc = 0.0
+        for want, fn, args in ((want_i, accel.intersect, (io, idir)),
+                               (want_s, accel.occluded, (so, sdir, stmax))):
+            done = 0
+            while done < want:
+                k = min(pool, want - done)
+                t = time.perf_counter()
+                fn(*(x[:k] for x in args))
+                t_acc += time.perf_counter() - t
+                done += k
+    finally:
+        accel.close()
+    rays = want_i + want_s
+    return {
+        "rays": rays, "closest_hit": want_i, "shadow": want_s, "pool": pool, "batch": batch,
+        "threads": threads, "shadow_rays": shadow_kind, "bvh_build_s": build_s,
+        "run_s": run_s, "run_rays_per_s": rays / run_s,
+        "closest_hit_rays_per_s": want_i / t_i if t_i else None,
+        "shadow_rays_per_s": want_s / t_s if t_s else None,
+        "accel_s": t_acc, "accel_rays_per_s": rays / t_acc,
+    }
+
+
+# ----------------------------------------------------------------------------- 3. Cycles
+
+def compared_mask(res):
+    """Texels both bakers rasterise alike (tests/test_cycles_cornell.py), away from emitters."""
+    tx = res.texels[0]
+    sc = res.scene
+    ok = tx.valid & ~tx.moved & tx.center_inside & (tx.coverage > 0.999)
+    em = sc.triangle_emission().max(axis=1) > 0
+    if em.any():
+        pts = sc.triangle_positions()[em].reshape(-1, 3)
+        lo, hi = pts.min(0), pts.max(0)
+        p = tx.position.astype(np.float64)
+        gap = np.linalg.norm(np.maximum(0, np.maximum(lo - p, p - hi)), axis=1)
+        ok &= gap >= 2 * tx.world_size
+    return ok
+
+
+def texel_values(res, images, mask):
+    tx = res.texels[0]
+    return images[0].reshape(-1, 3)[tx.pixel[mask]].astype(np.float64)
+
+
+def run_cycles(res, work: Path, bounces: int, spp_pair, ref_spp: int, threads: int | None):
+    from baker.blender.cycles import bake_diffuse
+
+    blend = work / "bake" / "lightmapped.blend"
+    sizes = res.atlas.sizes
+    if len(sizes) != 1:
+        raise RuntimeError("the benchmark compares single-atlas bakes")
+    mask = compared_mask(res)
+
+    def cyc(spp, seed):
+        with quiet_stdout():
+            t = time.perf_counter()
+            img = bake_diffuse(blend, sizes, samples=spp, seed=seed, max_bounces=bounces,
+                               threads=threads)
+            return img, time.perf_counter() - t
+
+    log(f"  Cycles reference 2 x {ref_spp} spp")
+    r1, t_r1 = cyc(ref_spp, 101)
+    r2, t_r2 = cyc(ref_spp, 102)
+    R1, R2 = texel_values(res, r1, mask), texel_values(res, r2, mask)
+    ref = 0.5 * (R1 + R2)
+    ref_noise = float(np.mean((R1 - R2) ** 2)) / 4  # variance of the two seeds' mean
+    scale = float(ref.mean())
+
+    def err(x):
+        mse = float(np.mean((x - ref) ** 2))
+        return {"rmse": float(np.sqrt(max(mse - ref_noise, 0.0))) / scale,
+                "rmse_raw": float(np.sqrt(mse)) / scale,
+                "bias": float(x.sum() / ref.sum() - 1.0)}
+
+    b = texel_values(res, res.lightmaps, mask)
+    out = {"compared_texels": int(mask.sum()), "ref_samples": ref_spp, "ref_seconds": [t_r1, t_r2],
+           "ref_noise_rel": float(np.sqrt(ref_noise)) / scale, "ref_mean": scale,
+           "baker": err(b), "cycles": []}
+    for i, spp in enumerate(spp_pair):
+        log(f"  Cycles {spp} spp")
+        img, secs = cyc(spp, 1 + i)
+        out["cycles"].append({"samples": spp, "seconds": secs, **err(texel_values(res, img, mask))})
+    (c1, c2) = out["cycles"]
+    n = np.array([c1["samples"], c2["samples"]], float)
+    e = np.array([c1["rmse"], c2["rmse"]])
+    tt = np.array([c1["seconds"], c2["seconds"]])
+    eb = out["baker"]["rmse"]
+    if (e > 0).all() and eb > 0:
+        k = float(np.exp(np.mean(np.log(e) + 0.5 * np.log(n))))
+        slope = float(np.diff(np.log(e))[0] / np.diff(np.log(n))[0])
+        spp_needed = (k / eb) ** 2
+        b_t = float(np.diff(tt)[0] / np.diff(n)[0])
+        a_t = float(tt[0] - b_t * n[0])
+        t_needed = max(a_t + b_t * spp_needed, 0.0)
+        out.update(k=k, free_slope=slope, spp_needed=spp_needed, seconds_per_spp=b_t,
+                   overhead_s=a_t, seconds_needed=t_needed)
+    return out
+
+
+# ----------------------------------------------------------------------------- driver
+
+def bench_scene(key: str, args) -> dict:
+    blend = REPO / "blend_files" / f"{SCENES[key]}.blend"
+    if not blend.is_file():
+        raise SystemExit(f"bench: {blend} is missing: run scripts/make_blend_files.py")
+    row = {"scene": SCENES[key]}
+    with tempfile.TemporaryDirectory(prefix=f"bench-{key}-") as tmp:
+        work = Path(tmp)
+        log(f"{SCENES[key]}: baker bake")
+        res, bs = run_baker(blend, work, args.samples, args.threads)
+        row["baker"] = bs
+        log(f"  {bs['wall_s']:.1f} s, {bs['rays'] / 1e6:.1f} M rays; raw Embree, same rays")
+        row["raw"] = raw = run_raw(res, bs, args.raw_threads, args.batch, args.pool)
+        row["ratio_full"] = bs["rays_per_s"] / raw["run_rays_per_s"]
+        row["ratio_trace"] = (bs["trace_rays_per_s"] / raw["run_rays_per_s"]
+                              if bs["trace_rays_per_s"] else None)
+        if not args.no_cycles:
+            spp = bs["samples"]
+            pair = args.cycles_samples or (max(4, spp // 4), spp)
+            bounces = int(res.manifest["settings"]["bounces"])
+            row["cycles"] = cy = run_cycles(res, work, bounces, pair, args.ref_samples,
+                                            args.threads)
+            if "seconds_needed" in cy:
+                row["speedup"] = cy["seconds_needed"] / bs["wall_s"]
+    return row
+
+
+def fmt(x, spec=".2f", none="-"):
+    return none if x is None else format(x, spec)
+
+
+def table(rows) -> str:
+    head = ("scene", "tex", "spp", "rays M", "baker s", "trace s", "Mray/s", "raw Mray/s",
+            "Accel", "ratio", "(trace)", "rRMSE b", "bias b", "cyc spp", "cyc rRMSE",
+            "slope", "cyc spp@b", "cyc s@b", "speedup")
+    lines = []
+    for r in rows:
+        b, w, c = r["baker"], r["raw"], r.get("cycles") or {}
+        cc = c.get("cycles") or []
+        lines.append((
+            r["scene"], f"{b['texels'] // 1000}k", str(b["samples"]), fmt(b["rays"] / 1e6, ".1f"),
+            fmt(b["wall_s"], ".1f"), fmt(b["stage_s"].get("bake"), ".1f"),
+            fmt(b["rays_per_s"] / 1e6), fmt(w["run_rays_per_s"] / 1e6),
+            fmt(w["accel_rays_per_s"] / 1e6), fmt(r["ratio_full"]), fmt(r["ratio_trace"]),
+            fmt(c.get("baker", {}).get("rmse"), ".4f"), fmt(c.get("baker", {}).get("bias"), "+.3f"),
+            "/".join(str(x["samples"]) for x in cc) or "-",
+            "/".join(fmt(x["rmse"], ".4f") for x in cc) or "-",
+            fmt(c.get("free_slope")), fmt(c.get("spp_needed"), ".0f"),
+            fmt(c.get("seconds_needed"), ".1f"), fmt(r.get("speedup"), ".2f")))
+    widths = [max(len(h), *(len(x[i]) for x in lines)) for i, h in enumerate(head)]
+    out = ["  ".join(h.rjust(wd) for h, wd in zip(head, widths))]
+    out += ["  ".join(v.rjust(wd) for v, wd in zip(x, widths)) for x in lines]
+    return "\n".join(out)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--scenes", default=",".join(SCENES),
+                    help=f"comma-separated, of {', '.join(SCENES)} (default: all)")
+    ap.add_argument("--samples", type=int, default=None, help="baker spp (default: baker's)")
+    ap.add_argument("--quick", action="store_true",
+                    help="small sample counts (baker 16, Cycles 4/16, reference 2 x 32)")
+    ap.add_argument("--ref-samples", type=int, default=None,
+                    help="Cycles reference spp per seed (default 256; --quick 32)")
+    ap.add_argument("--cycles-samples", default=None,
+                    help="two Cycles spp, e.g. 16,64 (default: baker spp / 4 and baker spp)")
+    ap.add_argument("--no-cycles", action="store_true", help="skip the Cycles comparison")
+    ap.add_argument("--threads", type=int, default=None, help="baker and Cycles threads")
+    ap.add_argument("--raw-threads", type=int, default=2, help="raw Embree threads (2)")
+    ap.add_argument("--batch", type=int, default=1 << 16, help="rays per raw EmbreeScene.run")
+    ap.add_argument("--pool", type=int, default=1 << 20, help="pre-generated rays per kind")
+    ap.add_argument("--json", type=Path, default=None, help="write the numbers here")
+    args = ap.parse_args(argv)
+    keys = [k.strip() for k in args.scenes.split(",") if k.strip()]
+    for k in keys:
+        if k not in SCENES:
+            ap.error(f"unknown scene {k!r}: choose from {', '.join(SCENES)}")
+    if args.quick and args.samples is None:
+        args.samples = 16
+    if args.ref_samples is None:
+        args.ref_samples = 32 if args.quick else 256
+    if args.cycles_samples:
+        args.cycles_samples = tuple(int(x) for x in args.cycles_samples.split(","))
+        if len(args.cycles_samples) != 2:
+            ap.error("--cycles-samples takes two counts")
+    import embreex
+
+    t0 = time.perf_counter()
+    load0 = os.getloadavg()
+    rows = [bench_scene(k, args) for k in keys]
+    total = time.perf_counter() - t0
+    load1 = os.getloadavg()
+    info = {"loadavg_start": load0, "loadavg_end": load1, "python": sys.version.split()[0], "numpy": np.__version__,
+            "embreex": getattr(embreex, "__version__", "?"), "cpus": os.cpu_count(),
+            "total_s": total, "argv": sys.argv[1:]}
+    try:
+        import bpy
+        info["bpy"] = bpy.app.version_string
+    except ImportError:
+        pass
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps({"info": info, "scenes": rows}, indent=1, default=float))
+    print(table(rows))
+    print(f"total {total:.0f} s on {os.cpu_count()} CPUs, load average {load0[0]:.1f} at the start, "
+          f"{load1[0]:.1f} at the end (above the CPU count: timings shared the CPUs)")
+    print(f"ratio = baker rays/s (whole bake; (trace): path-tracing stage) "
+          f"/ raw EmbreeScene.run rays/s, {args.raw_threads} threads, batches of {args.batch}; "
+          f"rRMSE = RMSE / mean vs Cycles {args.ref_samples} spp x 2 seeds, its noise removed; "
+          f"speedup = Cycles seconds to baker's rRMSE / baker seconds (Cycles' first-call "
+          f"start-up is in the reference bakes, not in the fit)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
