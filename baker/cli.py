@@ -2,7 +2,7 @@
 
     baker bake [INPUT] [--out DIR] [--texels-per-unit F] [--max-size N] [--samples N]
                [--bounces N] [--seed N] [--threads N] [--method path|radiosity] [--keep-uvs]
-               [--quiet] [--debug]
+               [--validate] [--quiet] [--debug]
 
 Errors print one line, ``baker: error[CODE]: subject: message; fix``, and exit non-zero
 (2 for bad input or settings, 130 when cancelled with Ctrl-C); ``--debug`` adds the traceback.
@@ -46,6 +46,8 @@ def _parser() -> argparse.ArgumentParser:
     b.add_argument("--threads", type=int, default=None, help="ray-query threads (default: all cores)")
     b.add_argument("--method", choices=("path", "radiosity"), default="path")
     b.add_argument("--keep-uvs", action="store_true", help="use the existing LightmapUV layer as is")
+    b.add_argument("--validate", action="store_true",
+                   help="then check the bake against Cycles (baker validate OUT); exit 1 if it fails")
     b.add_argument("--quiet", action="store_true", help="no progress bar, no summary")
     b.add_argument("--debug", action="store_true", help="show tracebacks")
     b.set_defaults(run=_bake)
@@ -103,6 +105,10 @@ def _bake(args) -> int:
         print(f"baked {Path(str(source)).name}: {len(result.lightmaps)} atlas(es) {sizes}, "
               f"{s['texels']} texels x {s['samples']} samples, {s['rays'] / 1e6:.1f} M rays "
               f"in {s['seconds']:.1f} s -> {result.out_dir}/")
+    if getattr(args, "validate", False):
+        from .validate import run_cli
+
+        return run_cli(args, outdir=result.out_dir)
     return 0
 
 

@@ -143,10 +143,10 @@ def _bake_targets(bpy, visible, atlas_of_object, uv_layer, n_atlases) -> dict[st
     return out
 
 
-def _reduced_material(bpy, mat):
-    """A new material: Diffuse BSDF of ``mat``'s base colour (its image texture and UV map
-    kept) plus its emission. ``None`` gives Cycles' default grey."""
-    name = f"{DEFAULT_MATERIAL.name if mat is None else mat.name}.baker_diffuse"
+def material_parts(mat):
+    """(base colour, emission colour x strength, base-colour Image Texture node or None) of a
+    material as baker reads it: Principled, Diffuse or Emission shader. ``None`` gives
+    Cycles' default grey."""
     base = DEFAULT_MATERIAL.base_color
     emission = (0.0, 0.0, 0.0)
     img_node = None
@@ -165,6 +165,14 @@ def _reduced_material(bpy, mat):
                 s = float(shader.inputs["Strength"].default_value)
                 emission = tuple(c * s for c in _rgb(shader.inputs["Color"].default_value))
             img_node = base_color_image_node(mat)
+    return base, emission, img_node
+
+
+def _reduced_material(bpy, mat):
+    """A new material: Diffuse BSDF of ``mat``'s base colour (its image texture and UV map
+    kept) plus its emission. ``None`` gives Cycles' default grey."""
+    name = f"{DEFAULT_MATERIAL.name if mat is None else mat.name}.baker_diffuse"
+    base, emission, img_node = material_parts(mat)
     m = bpy.data.materials.new(name)
     m.use_nodes = True
     nt = m.node_tree

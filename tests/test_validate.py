@@ -1,0 +1,365 @@
+"""baker validate: metrics (pure, fast) and the validator on the Cornell box (slow: cycles).
+
+The Cornell tests share one default bake and one Cycles reference (module fixtures); every
+defect is a copy of the bake folder with an edited lightmap EXR, validated against the cached
+reference, so only the lightmapped camera render runs again.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from baker import validate as V
+
+
+# ----------------------------------------------------------------------------- pure metrics
+
+def test_sidak_threshold():
+    assert V.sidak_z(0.05, 1) == pytest.approx(1.95996, abs=1e-4)
+    z = V.sidak_z(0.01, 60000)
+    assert 5.0 < z < 5.5
+    # the family-wise false alarm rate of n independent normal texels is alpha
+    from scipy.stats import norm
+
+    assert 1 - (1 - 2 * norm.sf(z)) ** 60000 == pytest.approx(0.01, rel=1e-6)
+
+
+def test_group_stats_bias_and_noise_corrected_rmse():
+    rng = np.random.default_rng(0)
+    n = 200_000
+    truth = rng.uniform(1, 2, n)
+    var_c = np.full(n, 0.01)
+    c = truth + rng.normal(0, 0.1, n)
+    b = 1.1 * truth
+    z = (b - c) / np.sqrt(var_c)
+    st = V.group_stats(b, c, var_c, z, 5.0)
+    assert st["bias"] == pytest.approx(0.1, abs=2e-3)
+    # RMSE of b against the truth, not against the noisy reference
+    want = np.sqrt(np.mean((b - truth) ** 2)) / truth.mean()
+    assert st["rmse"] == pytest.approx(want, rel=0.02)
+
+
+def test_z_statistics_of_an_unbiased_estimate():
+    rng = np.random.default_rng(1)
+    n = 100_000
+    t = rng.uniform(0.5, 1, n)
+    b, c = t + rng.normal(0, 0.05, n), t + rng.normal(0, 0.03, n)
+    z = (b - c) / np.sqrt(0.05 ** 2 + 0.03 ** 2)
+    st = V.group_stats(b, c, np.full(n, 0.03 ** 2), z, V.sidak_z(0.01, n))
+    assert st["z_pass"] == 1.0 and st["mean_z2"] == pytest.approx(1.0, abs=0.02)
+    assert abs(st["bias"]) < 0.002 and st["rmse"] == pytest.approx(0.05 / 0.75, rel=0.05)
+
+
+def _ramp(h=64, w=64, noise=0.02, seed=0):
+    rng = np.random.default_rng(seed)
+    y, x = np.mgrid[0:h, 0:w].astype(float)
+    truth = 1 + 0.5 * np.sin(x / 5) + 0.3 * np.cos(y / 7)
+    return truth, (lambda: truth + rng.normal(0, noise, truth.shape))
+
+
+def test_alignment_finds_a_one_texel_shift_and_nothing_when_aligned():
+    truth, noisy = _ramp()
+    mask = np.ones(truth.shape, bool)
+    mask[:, :3] = False
+    var = np.full(truth.shape, 2 * 0.02 ** 2)
+    c = noisy()
+    good = V.alignment(noisy(), c, var, mask)
+    assert max(abs(t) for t in good["t"]) < 4
+    moved = np.roll(noisy(), 1, axis=1)  # content moves +1 in x
+    bad = V.alignment(moved, c, var, mask)
+    assert abs(bad["t"][0]) > 10
+    assert bad["shift"][0] == pytest.approx(1.0, abs=0.3)
+    # a pure scale is a bias, not a shift
+    scaled = V.alignment(1.3 * noisy(), c, var, mask)
+    assert max(abs(t) for t in scaled["t"]) < 4
+
+
+def test_smooth_masked_does_not_mix_objects():
+    img = np.zeros((8, 8))
+    img[:, 4:] = 10.0
+    labels = np.zeros((8, 8), int)
+    labels[:, 4:] = 1
+    out = V.smooth_masked(img, np.ones((8, 8), bool), labels, 5)
+    assert np.all(out[:, :4] == 0) and np.allclose(out[:, 4:], 10)
+
+
+def test_delta_e_and_flip_maps():
+    pytest.importorskip("flip_evaluator")
+    a = np.full((32, 32, 3), 0.5, np.float32)
+    assert V.delta_e_map(a, a).max() == pytest.approx(0, abs=1e-9)
+    b = a.copy()
+    b[..., 0] = 0.6
+    de = V.delta_e_map(a, b)
+    assert 3 < de.mean() < 15
+    fl = V.flip_map(a, b)
+    assert fl.shape == (32, 32) and 0 < fl.mean() < 1
+    assert V.flip_map(a, a).max() == pytest.approx(0, abs=1e-6)
+
+
+def test_colormap_and_html_escaping():
+    rgb = V.colormap(np.array([0.0, 1.0, np.nan]))
+    assert rgb.dtype == np.uint8 and tuple(rgb[2]) == (40, 40, 40)
+    d = {"bake": "<x>", "passed": False, "failures": ['object "<b>": bias +30.0 %'], "warnings": [],
+         "thresholds": V.asdict(V.Thresholds()),
+         "settings": {"spp": 128, "seeds": 4, "spp_per_seed": 32, "bounces": 8, "resolution": 256,
+                      "reference_reused": False},
+         "texel": {"z_critical": 5.2, "texels_compared": 0, "bake_samples": 64, "atlases": [],
+                   "worst_texels": []},
+         "camera": None, "timing": {"seconds": 1.0}}
+    page = V.render_html(d)
+    assert "&lt;b&gt;" in page and "<b>\"" not in page and "FAIL" in page
+
+
+def test_verdict_lists_each_failed_check():
+    th = V.Thresholds()
+    ok_obj = {"texels": 1000, "bias": 0.001, "rmse": 0.3, "z_pass": 0.9995, "mean_z2": 0.95,
+              "judged": True, "alignment": {"t": [0.5, -1.0], "shift": [0.0, 0.0], "aligned": True}}
+    bad_obj = dict(ok_obj, bias=-1.0, z_pass=0.5)
+    atlas = dict(ok_obj, index=0, variance_from_bake=True, objects={"floor": ok_obj, "box": bad_obj})
+    texel = {"atlases": [atlas], "z_critical": 5.2, "t_critical_alignment": 3.4}
+    fails = V.verdict(texel, None, th)
+    assert all('"box"' in f for f in fails) and len(fails) == 2
+    cam = {"cameras": [{"name": "Camera", "delta_e": {"mean": 5.0}}]}
+    assert any("Camera" in f for f in V.verdict(texel, cam, th))
+
+
+def test_cli_validate_missing_folder_exits_2(tmp_path, capsys):
+    from baker.cli import main
+
+    assert main(["validate", str(tmp_path / "nope"), "--quiet"]) == 2
+    assert "E-NO-BAKE" in capsys.readouterr().err
+
+
+def test_cli_has_validate_and_bake_validate():
+    from baker.cli import _parser
+
+    p = _parser()
+    a = p.parse_args(["validate", "out", "--spp", "64", "--fail-bias", "0.05", "--time-budget", "60"])
+    assert a.spp == 64 and a.fail_bias == 0.05 and a.time_budget == 60
+    assert p.parse_args(["bake", "--validate"]).validate is True
+
+
+# ----------------------------------------------------------------------------- Cornell box
+
+
+
+def _needs_bpy():
+    try:
+        import bpy  # noqa: F401
+    except ImportError:
+        pytest.skip("bpy (Blender as a Python module) is not installed")
+
+
+@pytest.fixture(scope="module")
+def good(tmp_path_factory):
+    """The bundled Cornell box baked at default settings, its per-texel variance saved beside
+    the EXR (what the film holds; see variance_NN.exr in baker.validate), and validated."""
+    _needs_bpy()
+    import baker
+    from baker.io import write_exr
+
+    from conftest import CORNELL_BLEND
+
+    root = tmp_path_factory.mktemp("validate")
+    out = root / "bake"
+    res = baker.bake(CORNELL_BLEND, out=out)
+    for i, (tx, film) in enumerate(zip(res.texels, res.films)):
+        idx = np.flatnonzero(tx.valid)
+        v = np.zeros((tx.height * tx.width, 3), np.float32)
+        v[tx.pixel[idx]] = film.variance_of_mean()
+        write_exr(out / f"variance_{i:02d}.exr", v.reshape(tx.height, tx.width, 3))
+    t0 = time.perf_counter()
+    rep = V.validate(out, root / "report_good")
+    seconds = time.perf_counter() - t0
+    return {"root": root, "bake": out, "report": rep, "seconds": seconds, "res": res}
+
+
+def _defect(good, name, edit):
+    """Copy the good bake, edit its lightmap, validate against the cached reference."""
+    from baker.io import read_exr, write_exr
+
+    src, dst = good["bake"], good["root"] / f"bake_{name}"
+    if not dst.exists():
+        shutil.copytree(src, dst, ignore=shutil.ignore_patterns("validation"))
+        img = read_exr(dst / "lightmap_00.exr")
+        write_exr(dst / "lightmap_00.exr", edit(img).astype(np.float32))
+    rep = V.validate(dst, good["root"] / f"report_{name}", reference=good["root"] / "report_good")
+    assert rep.data["settings"]["reference_reused"]
+    return rep
+
+
+def _object_mask(good, name):
+    res = good["res"]
+    tx = res.texels[0]
+    o = [i for i, ob in enumerate(res.scene.objects) if ob.name == name][0]
+    m = np.zeros(tx.height * tx.width, bool)
+    m[tx.pixel[res.scene.tri_object[tx.triangle] == o]] = True
+    return m.reshape(tx.height, tx.width)
+
+
+def _worst_among_changed(rep, before, after, top=0.1):
+    """Fraction of the report's worst texels that lie among the ``top`` most changed texels."""
+    diff = np.abs(after - before).sum(axis=2)
+    cut = np.quantile(diff[diff > 0], 1 - top)
+    w = rep.data["texel"]["worst_texels"]
+    return np.mean([diff[r["y"], r["x"]] >= cut for r in w])
+
+
+@pytest.mark.blender
+@pytest.mark.cycles
+def test_good_cornell_bake_passes(good):
+    rep = good["report"]
+    d = rep.data
+    print(json.dumps({"seconds": good["seconds"], "failures": rep.failures,
+                      "atlas": {k: v for k, v in d["texel"]["atlases"][0].items()
+                                if k not in ("objects", "images", "_images")},
+                      "camera": d["camera"]["cameras"]}, indent=1, default=str))
+    assert rep.passed, rep.failures
+    a = d["texel"]["atlases"][0]
+    assert a["variance_from_bake"] and a["texels"] > 50_000
+    assert abs(a["bias"]) < V.FAIL_BIAS / 2
+    for name, st in a["objects"].items():
+        if st["judged"]:
+            assert abs(st["bias"]) < V.FAIL_BIAS, name
+    assert d["camera"]["view_transform"]["view"] == "AgX"
+    assert d["camera"]["cameras"][0]["delta_e"]["mean"] < V.FAIL_DELTA_E * 0.8
+    # the acceptance budget: validating the Cornell box at default settings under 3 minutes
+    assert good["seconds"] < 180, good["seconds"]
+    folder = rep.report_dir
+    for f in ("report.html", "report.json", V.REFERENCE_FILE):
+        assert (folder / f).is_file()
+    on_disk = json.loads((folder / "report.json").read_text())
+    assert on_disk["passed"] is True and on_disk["texel"]["atlases"][0]["images"]
+    assert not list(folder.parent.glob(".report_good.*"))  # no staging left behind
+
+
+@pytest.mark.blender
+@pytest.mark.cycles
+def test_good_bake_without_saved_variance_passes(good):
+    """Bakes that do not save their variance: the Z-test is reported, not judged."""
+    dst = good["root"] / "bake_novar"
+    shutil.copytree(good["bake"], dst, ignore=shutil.ignore_patterns("validation", "variance_*"))
+    rep = V.validate(dst, good["root"] / "report_novar", reference=good["report"].report_dir)
+    a = rep.data["texel"]["atlases"][0]
+    assert not a["variance_from_bake"] and "estimated" in a["variance_source"]
+    assert rep.passed, rep.failures
+
+
+@pytest.mark.blender
+@pytest.mark.cycles
+def test_scaled_lightmap_fails_on_bias(good):
+    rep = _defect(good, "scaled", lambda im: im * 1.3)
+    assert not rep.passed
+    a = rep.data["texel"]["atlases"][0]
+    assert a["bias"] == pytest.approx(0.3, abs=0.02)
+    judged = [n for n, st in a["objects"].items() if st["judged"]]
+    for n in judged:
+        assert any(f'object "{n}": bias +' in f for f in rep.failures), (n, rep.failures)
+    assert rep.data["camera"]["cameras"][0]["delta_e"]["mean"] > V.FAIL_DELTA_E
+
+
+@pytest.mark.blender
+@pytest.mark.cycles
+def test_blurred_lightmap_fails_and_points_at_the_blurred_texels(good):
+    from scipy.ndimage import gaussian_filter
+
+    from baker.io import read_exr
+
+    before = read_exr(good["bake"] / "lightmap_00.exr")
+    rep = _defect(good, "blurred", lambda im: gaussian_filter(im, (1.5, 1.5, 0)))
+    after = read_exr(good["root"] / "bake_blurred" / "lightmap_00.exr")
+    assert not rep.passed
+    assert any("smoother than its own sample variance" in f for f in rep.failures), rep.failures
+    assert _worst_among_changed(rep, before, after) >= 0.5
+
+
+@pytest.mark.blender
+@pytest.mark.cycles
+def test_shifted_lightmap_fails_and_says_offset(good):
+    from scipy.ndimage import shift
+
+    from baker.io import read_exr
+
+    before = read_exr(good["bake"] / "lightmap_00.exr")
+    rep = _defect(good, "shifted", lambda im: shift(im, (0, 1, 0), order=0, mode="nearest"))
+    after = read_exr(good["root"] / "bake_shifted" / "lightmap_00.exr")
+    assert not rep.passed
+    off = [f for f in rep.failures if "offset" in f]
+    assert off, rep.failures
+    moved = [st["alignment"]["shift"][0] for st in rep.data["texel"]["atlases"][0]["objects"].values()
+             if st.get("alignment", {}).get("aligned") is False]
+    assert moved and all(s > 0 for s in moved)  # the right direction: +x
+    assert _worst_among_changed(rep, before, after) >= 0.5
+
+
+@pytest.mark.blender
+@pytest.mark.cycles
+def test_blacked_out_object_fails_and_is_named(good):
+    m = _object_mask(good, "shortBox")
+
+    def black(im):
+        im = im.copy()
+        im[m] = 0
+        return im
+
+    rep = _defect(good, "black", black)
+    assert not rep.passed
+    a = rep.data["texel"]["atlases"][0]
+    assert a["objects"]["shortBox"]["bias"] == pytest.approx(-1.0)
+    named = {f.split('"')[1] for f in rep.failures if f.startswith("object")}
+    assert named == {"shortBox"}, rep.failures
+    worst = rep.data["texel"]["worst_texels"]
+    assert all(w["object"] == "shortBox" for w in worst)
+    assert all(m[w["y"], w["x"]] for w in worst)
+    x0, y0, x1, y1 = a["objects"]["shortBox"]["failing_box"]
+    ys, xs = np.nonzero(m)
+    assert xs.min() <= x0 <= x1 <= xs.max() and ys.min() <= y0 <= y1 <= ys.max()
+
+
+def _chromium():
+    for name in ("chromium", "chromium-browser", "google-chrome"):
+        p = shutil.which(name)
+        if p:
+            return p
+    return None
+
+
+@pytest.mark.blender
+@pytest.mark.cycles
+def test_report_opens_in_headless_chromium(good, tmp_path):
+    exe = _chromium()
+    if exe is None:
+        pytest.skip("chromium is not installed (apt-get install chromium; .ci/run installs it)")
+    folder = good["report"].report_dir
+    page = (folder / "report.html").read_text()
+    probe = folder / "_probe.html"  # same folder: the images resolve as in the report
+    probe.write_text(page.replace("</body>", "<script>window.addEventListener('load',()=>{"
+                                  "for(const i of document.images)i.setAttribute('data-ok',"
+                                  "(i.complete&&i.naturalWidth>0)?'yes':'no');"
+                                  "document.body.setAttribute('data-probe','done');});</script></body>"))
+    flags = ["--headless", "--no-sandbox", "--disable-gpu", "--no-first-run",
+             "--disable-background-networking", "--disable-component-update", "--disable-sync",
+             f"--user-data-dir={tmp_path / 'profile'}", "--virtual-time-budget=10000"]
+    try:
+        dom = subprocess.run([exe, *flags, "--dump-dom", probe.as_uri()], capture_output=True,
+                             text=True, timeout=120).stdout
+        shot = tmp_path / "report.png"
+        subprocess.run([exe, *flags, f"--screenshot={shot}", "--window-size=1400,1000", (folder / "report.html").as_uri()],
+                       capture_output=True, timeout=120)
+    finally:
+        probe.unlink()
+    assert 'data-probe="done"' in dom
+    n_ok, n_bad = dom.count('data-ok="yes"'), dom.count('data-ok="no"')
+    assert n_ok >= 8 and n_bad == 0, (n_ok, n_bad)
+    from PIL import Image
+
+    img = np.asarray(Image.open(shot).convert("RGB"), np.float64)
+    assert img.std() > 10  # not blank
