@@ -27,7 +27,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .sampling import (orthonormal_basis, sample_concentric_disk, sample_discrete, sample_triangle,
+from .sampling import (SOLID_ANGLE_MIN, orthonormal_basis, sample_spherical_triangle,
+                       spherical_triangle_area, sample_concentric_disk, sample_discrete, sample_triangle,
                        sample_uniform_cone)
 from .errors import InputError
 from .scene import Scene
@@ -222,8 +223,10 @@ class LightSampler:
             ee = e[ok]
             cos_l = np.abs(np.einsum("ij,ij->i", self.axis[ee], wi[ok]))
             area_pdf = self.pmf[ee] / self.area[ee]
-            with np.errstate(divide="ignore"):
-                out[ok] = np.where(cos_l > 0, area_pdf * dist[ok] ** 2 / cos_l, np.inf)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                by_area = np.where(cos_l > 0, area_pdf * dist[ok] ** 2 / cos_l, np.inf)
+            omega, _, _, _ = self._solid_angle(ee, p[ok])
+            out[ok] = np.where(omega > SOLID_ANGLE_MIN, self.pmf[ee] / np.maximum(omega, 1e-300), by_area)
         return out
 
     # --------------------------------------------------------------- per-kind samplers
@@ -299,7 +302,21 @@ class LightSampler:
         value = self.radiance[idx] * (np.maximum(cos_l, 0.0) * self.area[idx] / dd ** 2)[:, None]
         return w, dd, value
 
+    def _solid_angle(self, idx, p):
+        """Solid angle (M,) of emissive-triangle entries ``idx`` seen from p, and the unit
+        corner directions."""
+        a = self.pos[idx] - p
+        b = a + self.ex[idx]
+        c = a + self.ey[idx]
+        a, b, c = (v / np.maximum(np.linalg.norm(v, axis=1, keepdims=True), 1e-30) for v in (a, b, c))
+        return spherical_triangle_area(a, b, c), a, b, c
+
     def _triangle(self, idx, p, u):
+        """Uniform in solid angle (Arvo) where the triangle looks big enough for that map to be
+        accurate, so nearby emitters are sampled without the 1/d^2 spike of area sampling;
+        uniform in area otherwise."""
+        omega, a, b_, c = self._solid_angle(idx, p)
+        by_angle = omega > SOLID_ANGLE_MIN
         b = sample_triangle(u)
         q = self.pos[idx] + b[:, :1] * self.ex[idx] + b[:, 1:] * self.ey[idx]
         v = q - p
@@ -307,6 +324,14 @@ class LightSampler:
         w = v / dd[:, None]
         cos_l = np.abs(np.einsum("ij,ij->i", self.axis[idx], w))
         value = self.radiance[idx] * (cos_l * self.area[idx] / dd ** 2)[:, None]
+        if by_angle.any():
+            k = np.flatnonzero(by_angle)
+            ws, _ = sample_spherical_triangle(a[k], b_[k], c[k], u[k])
+            n = self.axis[idx[k]]
+            denom = np.einsum("ij,ij->i", n, ws)
+            t = np.einsum("ij,ij->i", n, self.pos[idx[k]] - p[k]) / np.where(denom != 0, denom, 1e-30)
+            w[k], dd[k] = ws, np.maximum(t, 0.0)
+            value[k] = self.radiance[idx[k]] * np.where(t > 0, omega[k], 0.0)[:, None]
         return w, dd, value
 
 

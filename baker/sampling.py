@@ -161,3 +161,46 @@ def power_heuristic(pdf_a: np.ndarray, pdf_b: np.ndarray) -> np.ndarray:
     b2 = np.asarray(pdf_b, np.float64) ** 2
     s = a2 + b2
     return np.where(s > 0, a2 / np.where(s > 0, s, 1.0), 0.0)
+
+
+SOLID_ANGLE_MIN = 1e-4  # below this a triangle is sampled by area: Arvo's map loses precision
+
+
+def spherical_triangle_area(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
+    """Solid angle (N,) of the triangles with corners at unit vectors a, b, c (N,3)
+    (Van Oosterom & Strackee)."""
+    num = np.abs(np.einsum("ij,ij->i", a, np.cross(b, c)))
+    den = 1.0 + np.einsum("ij,ij->i", a, b) + np.einsum("ij,ij->i", b, c) + np.einsum("ij,ij->i", c, a)
+    return 2.0 * np.arctan2(num, den)
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    n = np.linalg.norm(v, axis=1, keepdims=True)
+    return v / np.where(n > 0, n, 1.0)
+
+
+def sample_spherical_triangle(a: np.ndarray, b: np.ndarray, c: np.ndarray, u: np.ndarray):
+    """Uniform directions inside the spherical triangle (a, b, c) of unit vectors (N,3)
+    (Arvo 1995). Returns (directions (N,3), solid angle (N,)); pdf = 1 / solid angle."""
+    area = spherical_triangle_area(a, b, c)
+    n_ab, n_ac = _unit(np.cross(a, b)), _unit(np.cross(a, c))
+    n_ba, n_bc = -n_ab, _unit(np.cross(b, c))
+    n_ca, n_cb = -n_ac, -n_bc
+    alpha = np.arccos(np.clip(np.einsum("ij,ij->i", n_ab, n_ac), -1, 1))
+    beta = np.arccos(np.clip(np.einsum("ij,ij->i", n_ba, n_bc), -1, 1))
+    gamma = np.arccos(np.clip(np.einsum("ij,ij->i", n_ca, n_cb), -1, 1))
+    area_abg = alpha + beta + gamma - np.pi  # the same as `area`, in the form Arvo's map uses
+    sub = u[:, 0] * area_abg
+    s, t = np.sin(sub - alpha), np.cos(sub - alpha)
+    cos_a, sin_a = np.cos(alpha), np.sin(alpha)
+    cos_c = np.einsum("ij,ij->i", a, b)
+    uu = t - cos_a
+    vv = s + sin_a * cos_c
+    den = (vv * s + uu * t) * sin_a
+    q = np.clip(np.where(den != 0, ((vv * t - uu * s) * cos_a - vv) / np.where(den != 0, den, 1), 1.0), -1, 1)
+    c_perp = _unit(c - np.einsum("ij,ij->i", c, a)[:, None] * a)
+    c2 = q[:, None] * a + np.sqrt(np.maximum(0.0, 1 - q * q))[:, None] * c_perp
+    z = 1.0 - u[:, 1] * (1.0 - np.einsum("ij,ij->i", c2, b))
+    c2_perp = _unit(c2 - np.einsum("ij,ij->i", c2, b)[:, None] * b)
+    d = z[:, None] * b + np.sqrt(np.maximum(0.0, 1 - z * z))[:, None] * c2_perp
+    return _unit(d), area

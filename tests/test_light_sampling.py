@@ -61,7 +61,7 @@ def test_triangle_points_uniform_and_selection_by_power():
     ls = LightSampler(sc)
     # power = 2 pi A lum(Le): areas 0.5 and 2, radiance 1 and 2 -> 1 : 8
     assert np.allclose(ls.pmf, [1 / 9, 8 / 9])
-    q, _ = sample(ls, [1.0, 1.0, 0.0])
+    q, _ = sample(ls, [1.0, 1.0, -300.0])  # far: tiny solid angles are sampled by area
     on_a = q[:, 0] < 1.5
     assert stats.binomtest(int(on_a.sum()), N, 1 / 9).pvalue > ALPHA
     # uniform inside triangle a: barycentrics (x, y) with x + y <= 1; fold onto the unit square
@@ -111,3 +111,39 @@ def test_sun_cone_uniform():
     u = (1 - ct) / (1 - cos_max)
     phi = (np.arctan2(s.wi[:, 1], s.wi[:, 0]) + np.pi) / (2 * np.pi)
     assert uniform_2d_pvalue(u, phi) > ALPHA
+
+
+def test_spherical_triangle_sampling_uniform_in_solid_angle():
+    """Arvo's map: directions uniform over the spherical triangle. Project onto the triangle's
+    plane and compare the histogram with the solid-angle density mapped there."""
+    from baker.sampling import sample_spherical_triangle, spherical_triangle_area
+
+    p0, p1, p2 = np.array([-0.3, -0.2, 0.5]), np.array([0.9, 0.1, 0.5]), np.array([0.1, 0.8, 0.5])
+    rng = np.random.default_rng(7)
+    unit = lambda v: np.tile(v / np.linalg.norm(v), (N, 1))
+    d, omega = sample_spherical_triangle(unit(p0), unit(p1), unit(p2), rng.random((N, 2)))
+    assert np.allclose(np.linalg.norm(d, axis=1), 1)
+    q = d * (0.5 / d[:, 2])[:, None]  # hit points on the plane z = 0.5
+    # barycentrics of the hits: all inside
+    T = np.column_stack([p1[:2] - p0[:2], p2[:2] - p0[:2]])
+    b = np.linalg.solve(T, (q[:, :2] - p0[:2]).T).T
+    assert (b >= -1e-9).all() and (b.sum(1) <= 1 + 1e-9).all()
+    # density on the plane: (1/omega) * cos / r^2 -> expected counts per barycentric cell
+    k = 8
+    h, _, _ = np.histogram2d(b[:, 0], b[:, 1], bins=k, range=[[0, 1], [0, 1]])
+    g = (np.arange(1024) + 0.5) / 1024  # fine: cells cut by the hypotenuse need it
+    B1, B2 = np.meshgrid(g, g, indexing="ij")
+    inside = B1 + B2 <= 1
+    pts = p0 + B1[..., None] * (p1 - p0) + B2[..., None] * (p2 - p0)
+    r = np.linalg.norm(pts, axis=-1)
+    dens = np.where(inside, 0.5 / r ** 3, 0.0)  # cos(theta) / r^2 with cos = 0.5 / r
+    exp = dens.reshape(k, 128, k, 128).sum(axis=(1, 3))
+    m = exp > 0
+    exp = exp / exp[m].sum() * N
+    keep = exp > 5
+    assert h[~m].sum() == 0
+    assert stats.chisquare(h[keep], exp[keep] * h[keep].sum() / exp[keep].sum()).pvalue > ALPHA
+    # the solid angle is the integral of that density
+    cell = (1 / 1024) ** 2 * abs(np.linalg.det(T))
+    assert np.isclose(omega[0], dens.sum() * cell, rtol=2e-3)
+    assert np.allclose(spherical_triangle_area(unit(p0)[:1], unit(p1)[:1], unit(p2)[:1]), omega[0])

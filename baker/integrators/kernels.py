@@ -312,6 +312,74 @@ def _env_sample(mode, func, marg, cond, from_map, u0, u1):
 
 # ----------------------------------------------------------------------------- lights
 
+SOLID_ANGLE_MIN = 1e-4  # as baker.sampling.SOLID_ANGLE_MIN
+
+
+@njit(**JIT)
+def _norm3(x, y, z):
+    n = math.sqrt(x * x + y * y + z * z)
+    n = max(n, 1e-30)
+    return x / n, y / n, z / n
+
+
+@njit(**JIT)
+def _tri_dirs(e, px, py, pz, pos, ex, ey):
+    ax, ay, az = pos[e, 0] - px, pos[e, 1] - py, pos[e, 2] - pz
+    bx, by, bz = ax + ex[e, 0], ay + ex[e, 1], az + ex[e, 2]
+    cx, cy, cz = ax + ey[e, 0], ay + ey[e, 1], az + ey[e, 2]
+    ax, ay, az = _norm3(ax, ay, az)
+    bx, by, bz = _norm3(bx, by, bz)
+    cx, cy, cz = _norm3(cx, cy, cz)
+    return ax, ay, az, bx, by, bz, cx, cy, cz
+
+
+@njit(**JIT)
+def _sph_area(ax, ay, az, bx, by, bz, cx, cy, cz):
+    num = abs(ax * (by * cz - bz * cy) + ay * (bz * cx - bx * cz) + az * (bx * cy - by * cx))
+    den = 1.0 + (ax * bx + ay * by + az * bz) + (bx * cx + by * cy + bz * cz) + (cx * ax + cy * ay + cz * az)
+    return 2.0 * math.atan2(num, den)
+
+
+@njit(**JIT)
+def _cross_unit(ax, ay, az, bx, by, bz):
+    return _norm3(ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx)
+
+
+@njit(**JIT)
+def _acos(x):
+    return math.acos(min(max(x, -1.0), 1.0))
+
+
+@njit(**JIT)
+def _sph_sample(ax, ay, az, bx, by, bz, cx, cy, cz, u0, u1):
+    """Arvo's map, as baker.sampling.sample_spherical_triangle."""
+    nabx, naby, nabz = _cross_unit(ax, ay, az, bx, by, bz)
+    nacx, nacy, nacz = _cross_unit(ax, ay, az, cx, cy, cz)
+    nbcx, nbcy, nbcz = _cross_unit(bx, by, bz, cx, cy, cz)
+    alpha = _acos(nabx * nacx + naby * nacy + nabz * nacz)
+    beta = _acos(-(nabx * nbcx + naby * nbcy + nabz * nbcz))
+    gamma = _acos(nacx * nbcx + nacy * nbcy + nacz * nbcz)
+    area = alpha + beta + gamma - PI
+    sub = u0 * area
+    s = math.sin(sub - alpha)
+    t = math.cos(sub - alpha)
+    cos_a, sin_a = math.cos(alpha), math.sin(alpha)
+    cos_c = ax * bx + ay * by + az * bz
+    uu = t - cos_a
+    vv = s + sin_a * cos_c
+    den = (vv * s + uu * t) * sin_a
+    q = ((vv * t - uu * s) * cos_a - vv) / den if den != 0.0 else 1.0
+    q = min(max(q, -1.0), 1.0)
+    ca = cx * ax + cy * ay + cz * az
+    px_, py_, pz_ = _norm3(cx - ca * ax, cy - ca * ay, cz - ca * az)
+    sq = math.sqrt(max(0.0, 1.0 - q * q))
+    c2x, c2y, c2z = q * ax + sq * px_, q * ay + sq * py_, q * az + sq * pz_
+    z = 1.0 - u1 * (1.0 - (c2x * bx + c2y * by + c2z * bz))
+    cb = c2x * bx + c2y * by + c2z * bz
+    qx, qy, qz = _norm3(c2x - cb * bx, c2y - cb * by, c2z - cb * bz)
+    sz = math.sqrt(max(0.0, 1.0 - z * z))
+    return _norm3(z * bx + sz * qx, z * by + sz * qy, z * bz + sz * qz)
+
 
 @njit(**JIT)
 def _light_sample(px, py, pz, us, u0, u1, kind, rad, pos, axis, ex, ey, radius, cos_half,
@@ -333,6 +401,8 @@ def _light_sample(px, py, pz, us, u0, u1, kind, rad, pos, axis, ex, ey, radius, 
     f = 0.0  # scalar factor times rad[e]
     hittable = 0.0
     pdf_sa = 0.0
+    omega = 0.0
+    ax_ = ay_ = az_ = bx_ = by_ = bz_ = cx_ = cy_ = cz_ = 0.0
     if k == POINT or k == SPOT:
         tx_, ty_, tz_ = px - pos[e, 0], py - pos[e, 1], pz - pos[e, 2]
         d = math.sqrt(tx_ * tx_ + ty_ * ty_ + tz_ * tz_)
@@ -400,7 +470,21 @@ def _light_sample(px, py, pz, us, u0, u1, kind, rad, pos, axis, ex, ey, radius, 
         wx, wy, wz, dist = vx / dd, vy / dd, vz / dd, dd
         cos_l = -(axis[e, 0] * wx + axis[e, 1] * wy + axis[e, 2] * wz)
         f = max(cos_l, 0.0) * area[e] / (dd * dd)
-    else:  # TRIANGLE, Heitz's low-distortion map
+    else:  # TRIANGLE: by solid angle where it is big enough, else by area
+        ax_, ay_, az_, bx_, by_, bz_, cx_, cy_, cz_ = _tri_dirs(e, px, py, pz, pos, ex, ey)
+        omega = _sph_area(ax_, ay_, az_, bx_, by_, bz_, cx_, cy_, cz_)
+    if k == TRIANGLE and omega > SOLID_ANGLE_MIN:
+        wx, wy, wz = _sph_sample(ax_, ay_, az_, bx_, by_, bz_, cx_, cy_, cz_, u0, u1)
+        denom = axis[e, 0] * wx + axis[e, 1] * wy + axis[e, 2] * wz
+        if denom == 0.0:
+            denom = 1e-30
+        tt = (axis[e, 0] * (pos[e, 0] - px) + axis[e, 1] * (pos[e, 1] - py)
+              + axis[e, 2] * (pos[e, 2] - pz)) / denom
+        dist = max(tt, 0.0)
+        f = omega if tt > 0.0 else 0.0
+        hittable = 1.0
+        pdf_sa = p_sel / max(omega, 1e-300)
+    elif k == TRIANGLE:
         if u1 > u0:
             b0 = u0 / 2.0
             b1 = u1 - b0
@@ -427,10 +511,14 @@ def _light_sample(px, py, pz, us, u0, u1, kind, rad, pos, axis, ex, ey, radius, 
 
 
 @njit(**JIT)
-def _triangle_pdf(tri, px, py, pz, wx, wy, wz, dist, entry_of_tri, axis, area, pmf):
+def _triangle_pdf(tri, px, py, pz, wx, wy, wz, dist, entry_of_tri, pos, ex, ey, axis, area, pmf):
     e = entry_of_tri[tri]
     if e < 0:
         return 0.0
+    ax, ay, az, bx, by, bz, cx, cy, cz = _tri_dirs(e, px, py, pz, pos, ex, ey)
+    omega = _sph_area(ax, ay, az, bx, by, bz, cx, cy, cz)
+    if omega > SOLID_ANGLE_MIN:
+        return pmf[e] / max(omega, 1e-300)
     cos_l = abs(axis[e, 0] * wx + axis[e, 1] * wy + axis[e, 2] * wz)
     if cos_l <= 0.0:
         return math.inf
@@ -545,7 +633,7 @@ def bounce_rays(P, Ns, Ng, u, extent, org, dirs, pdf_bsdf, above):
 @njit(**JIT)
 def bounce_resolve(alive, u, org, dirs, pdf_bsdf, above, tri, t, hu, hv, radiance, beta,
                    P, Ns, Ng, P_new, Ns_new, Ng_new, keep, depth, rr_depth, last,
-                   has_emissive, entry_of_tri, l_axis, l_area, l_pmf,
+                   has_emissive, entry_of_tri, l_pos, l_ex, l_ey, l_axis, l_area, l_pmf,
                    env_mode, env_color, env_img, env_func, env_to_map,
                    geo_n, corner_n, corner_uv, tri_mat, tri_emission, mat_base, mat_tex,
                    tex_data, tex_off, tex_h, tex_w):
@@ -571,7 +659,7 @@ def bounce_resolve(alive, u, org, dirs, pdf_bsdf, above, tri, t, hu, hv, radianc
         th = float(t[i])
         if has_emissive and entry_of_tri[h] >= 0:
             pl = _triangle_pdf(h, P[i, 0], P[i, 1], P[i, 2], wx, wy, wz, th, entry_of_tri,
-                               l_axis, l_area, l_pmf)
+                               l_pos, l_ex, l_ey, l_axis, l_area, l_pmf)
             w = _power(pdf_bsdf[i], pl)
             for c in range(3):
                 radiance[a, c] += beta[a, c] * tri_emission[h, c] * w

@@ -306,7 +306,7 @@ class FastPathIntegrator(PathIntegrator):
             P2, Ns2, Ng2 = np.empty((n, 3)), np.empty((n, 3)), np.empty((n, 3))
             K.bounce_resolve(alive, u, org, dirs, pdf_b, above, tri, t, hu, hv, radiance, beta,
                              P, Ns, Ng, P2, Ns2, Ng2, keep, depth, settings.rr_depth, last,
-                             has_emissive, tb.entry_of_tri, tb.l_axis, tb.l_area, tb.l_pmf,
+                             has_emissive, tb.entry_of_tri, tb.l_pos, tb.l_ex, tb.l_ey, tb.l_axis, tb.l_area, tb.l_pmf,
                              tb.env_mode, tb.env_color, tb.env_img, tb.env_func, tb.env_to_map,
                              *tb.surface_args())
             if last:
