@@ -243,7 +243,7 @@ def reference_key(bake: Bake, spp: int, resolution: int) -> dict:
             h.update(chunk)
     return {"blend_sha256": h.hexdigest(), "sizes": [list(s) for s in bake.atlas.sizes],
             "spp": int(spp), "bounces": int(bake.manifest["settings"].get("bounces", 8)),
-            "resolution": int(resolution)}
+            "resolution": int(resolution), "camera_denoise": True, "reference_version": 1}
 
 
 def compute_reference(bake: Bake, *, spp: int = DEFAULT_SPP, resolution: int = RESOLUTION,
@@ -348,7 +348,8 @@ def alignment(b_img: np.ndarray, c_img: np.ndarray, var_img: np.ndarray, mask: n
     noise at the texel). t-test of u per axis over the texels of ``mask`` whose two
     neighbours along that axis are in ``mask`` too. Returns ``t`` = (t_x, t_y) and the shift
     estimate s = -sum(u) / sum(g^2 / var) in texels (the lightmap shows at x what Cycles has
-    at x - s)."""
+    at x - s; its sign is the direction, its size a lower bound: Cycles' noise in g inflates
+    the denominator)."""
     out = {"texels": 0}
     ts, shifts = [], []
     if not mask.any():
@@ -554,10 +555,12 @@ def verdict(texel: dict, camera: dict | None, th: Thresholds) -> list[str]:
                        f"{st['mean_z2']:.2f} < {DISPERSION_MIN}): blurred or filtered after baking?")
         al = st.get("alignment", {})
         if al.get("aligned") is False:
+            tc = texel["t_critical_alignment"]
+            axes = [f"{'+' if al['shift'][k] > 0 else '-'}{'xy'[k]}" for k in (0, 1)
+                    if abs(al["t"][k]) > tc]
             out.append(f"{subject}: the error follows the lighting gradient, as if the lightmap "
-                       f"were offset from Cycles by about "
-                       f"({al['shift'][0]:+.2f}, {al['shift'][1]:+.2f}) texels (x, y) "
-                       f"(t = {al['t'][0]:+.1f}, {al['t'][1]:+.1f}; limit ±{texel['t_critical_alignment']:.1f})")
+                       f"were offset from Cycles along {' and '.join(axes)} "
+                       f"(t = {al['t'][0]:+.1f}, {al['t'][1]:+.1f}; limit ±{tc:.1f})")
 
     for a in texel["atlases"]:
         judge_z = a.get("variance_from_bake", False)
@@ -713,7 +716,7 @@ def write_report(report: Report, bake: Bake, ref: Reference, cam_images: dict) -
             zc = d["texel"]["z_critical"]
             zt = np.abs(im["z"]) / zc
             zimg = colormap(np.where(np.isfinite(zt), np.minimum(zt, 1.0), zt))
-            zimg[np.abs(im["z"]) > zc] = (255, 255, 255)
+            zimg[np.abs(im["z"]) > zc] = (0, 255, 255)
             zimg[~im["covered"]] = (0, 0, 0)
             write_png(stage / files["z"], zimg)
             rimg = colormap(np.clip(im["rel"], -0.25, 0.25) / 0.5 + 0.5, _DIVERGING)
@@ -812,7 +815,7 @@ def render_html(d: dict) -> str:
             parts.append("<div class='row'>"
                          f"<figure><img src='{im['baker']}' alt='baker atlas {i}'><figcaption>baker</figcaption></figure>"
                          f"<figure><img src='{im['cycles']}' alt='Cycles atlas {i}'><figcaption>Cycles (mean of seeds, same exposure)</figcaption></figure>"
-                         f"<figure><img src='{im['z']}' alt='Z map atlas {i}'><figcaption>|z| / z_crit (white: fails; grey: not compared)</figcaption></figure>"
+                         f"<figure><img src='{im['z']}' alt='Z map atlas {i}'><figcaption>|z| / z_crit, 0 … 1 (cyan: fails; grey: not compared)</figcaption></figure>"
                          f"<figure><img src='{im['relative']}' alt='relative difference atlas {i}'><figcaption>baker/Cycles − 1, blue −25 % … red +25 %</figcaption></figure>"
                          "</div>")
         parts.append(f"<p class='small'>baker variance: {esc(a['variance_source'])}; "

@@ -293,7 +293,7 @@ def test_shifted_lightmap_fails_and_says_offset(good):
     after = read_exr(good["root"] / "bake_shifted" / "lightmap_00.exr")
     assert not rep.passed
     off = [f for f in rep.failures if "offset" in f]
-    assert off, rep.failures
+    assert off and any("along +x" in f for f in off), rep.failures
     moved = [st["alignment"]["shift"][0] for st in rep.data["texel"]["atlases"][0]["objects"].values()
              if st.get("alignment", {}).get("aligned") is False]
     assert moved and all(s > 0 for s in moved)  # the right direction: +x
