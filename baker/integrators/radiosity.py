@@ -1,0 +1,976 @@
+"""Radiosity for lightmap texels: Monte Carlo form factors, a sparse linear solve, relighting.
+
+Quantities (DESIGN.md's texel convention): a texel stores t = E / pi, the outgoing radiance
+of a Lambertian surface is B = emission + albedo x t, and
+
+    t_i = sum_j F_ij B_j + sky_i + direct_i
+
+where F_ij is the form factor from patch i to patch j (the fraction of i's cosine-weighted
+hemisphere that sees j).
+
+Patches. Every texel of every atlas is a *source*: it shoots ``samples`` rays from points
+jittered in its footprint (the path tracer's points: border texels clamp into their
+triangle, leak-guarded texels keep the guard's point), each ray cosine-distributed about the
+shading normal. Texels the leak guard marked invalid are sources too (they are not written):
+a ray can still reach them -- e.g. the ceiling above a light hung 1 cm below it, which the
+leak guard calls enclosed -- and mapping such hits to a neighbour loses that light. Sources
+are grouped into *patches*: with ``patch_size`` k = 1 a patch is a
+texel; with k > 1 a patch is a k x k block of texels of one atlas, one object and one major
+normal axis, and its form-factor row is the area-weighted average of its texels' rays. A ray
+hit (triangle, barycentrics) on the front of a baked triangle is mapped to texels through the
+lightmap UVs (atlas.uvs at the hit -> image position -> the four texels around it, bilinear
+weights, as an engine samples the lightmap; gutter texels are left out, and a hit with none
+of the four takes the nearest texel within 2.5 texels) and so to their patches. Hits on unbaked geometry, on the
+back of a baked triangle, or far from any texel go to per-(triangle, side) *fallback*
+patches, created as they are found; they shoot rays of their own (uniform points on the
+triangle) in further rounds until no new fallback patch appears.
+
+F_ij = N_ij / N_i (variance F_ij (1 - F_ij) / N_i), stored as scipy CSR, float32.
+
+First bounce, per emitter e (kept separable for relighting): the emission that reaches
+source i directly -- analytic lights, emissive triangles, the world -- is estimated exactly as
+the path tracer's first vertex: `PathIntegrator.direct` (next-event estimation, MIS against
+the cosine ray) restricted to e, plus the cosine ray's own find (an emissive triangle of e, or
+the world where it escapes), MIS-weighted the other way. So emission enters only through
+these D_ie (B_j in the solve carries albedo x t_j only) and
+
+    t = d + F (rho * t),   d_i = sum_e s_e D_ie        (the world is one emitter, "World")
+
+which is linear in the emitter strengths s_e.
+
+Solvers: Jacobi (t_0 = d; iteration k adds bounce k; at most ``bounces`` iterations, so the
+result matches a path tracer with the same bounce cap), Gauss-Seidel (triangular solves,
+SuperLU) and progressive refinement (shoot the unshot power of the brightest patches first --
+each step shoots the patches holding half the unshot power). Gauss-Seidel and progressive
+solve the whole (infinite-bounce) system to ``tolerance``. Convergence: relative residual
+||d + F(rho t) - t|| / ||t|| (area-weighted L1 of luminance) after each iteration, in the
+manifest stats.
+
+Texel values: t_texel = d_texel + (t_p - d_p) of its patch, with d_p the patch's area-weighted
+d: the first bounce (shadows) keeps texel resolution, the indirect part is the patch's (for
+k = 1 that is exactly the texel's solution).
+
+Memory: the transport's size is estimated before tracing (upper bound: one non-zero per ray,
+8 bytes each, twice while assembling, plus the per-emitter direct terms). Above
+``memory_limit`` a larger patch size is tried (when patch_size is 0, automatic); if none fits,
+the bake is matrix-free: each Jacobi iteration re-traces the same rays (same samples, so the
+same result as the matrix) and gathers the previous iteration's texels; no transport is saved,
+so such a bake cannot be relit (a manifest warning says so).
+
+Relighting (`baker relight`, baker/relight.py): `Transport` holds F, patch albedo and area, the
+per-emitter D (texel resolution), the source -> patch map and the texels' pixels; `Transport.
+texel_values(scales)` re-solves for new strengths without tracing a ray.
+"""
+
+from __future__ import annotations
+
+import copy
+import time
+from dataclasses import dataclass, field
+from types import SimpleNamespace
+from typing import Callable
+
+import numpy as np
+import scipy.sparse as sp
+
+from ..errors import Cancelled, SettingsError
+from ..film import Film
+from ..sampling import TexelSampler, power_heuristic, sample_cosine_hemisphere, sample_triangle, to_world
+from ..shading import interpolate, shading_normal
+from .path import SurfacePoints
+
+LUMA = np.array([0.2126, 0.7152, 0.0722])
+SOLVERS = ("jacobi", "gauss-seidel", "progressive")
+DIMS = 16  # jitter (2), then at the source and at the hit: light select + uv (3), world uv (2), cosine ray (2)
+RAYS_PER_CHUNK = 1 << 17
+MAX_FALLBACK_ROUNDS = 8
+MAX_SWEEPS = 1000
+BILINEAR = False  # bilinear hit lookup: smoother, but leaks light across sharp edges (a
+# ceiling next to a light hung just under it measured +0.7 % brighter than nearest)
+NEAREST_TEXEL = 2.5  # texels: a hit pixel with no texel takes the nearest one this close
+EDGE_INSET = 1e-3  # barycentric margin that keeps clamped texel points off their triangle's edges
+PATCH_SIZES = (1, 2, 4, 8, 16)
+TRANSPORT_FILE = "transport.npz"
+TRANSPORT_FORMAT = "baker-radiosity-transport"
+
+
+@dataclass(frozen=True)
+class RadiositySettings:
+    samples: int = 64          # rays (and next-event samples) per texel
+    bounces: int = 8           # Jacobi iterations (0: first bounce only)
+    seed: int = 0
+    solver: str = "jacobi"     # jacobi | gauss-seidel | progressive
+    tolerance: float = 1e-4    # relative residual at which a solver stops
+    memory_limit: float = 2e9  # bytes for the transport; above it: larger patches, then matrix-free
+    patch_size: int = 0        # texel block side; 0: automatic (1 if it fits)
+
+    def check(self) -> "RadiositySettings":
+        def bad(name, msg, fix):
+            raise SettingsError(msg, subject=name, fix=fix, code="E-SETTINGS")
+
+        if self.solver not in SOLVERS:
+            bad("solver", f"unknown radiosity solver {self.solver!r}", f"use one of {', '.join(SOLVERS)}")
+        if not (np.isfinite(self.tolerance) and self.tolerance > 0):
+            bad("tolerance", f"must be a positive number, got {self.tolerance}", "use e.g. 1e-4")
+        if not (self.memory_limit > 0):
+            bad("memory_limit", f"must be positive, got {self.memory_limit}", "use e.g. 2e9 (bytes)")
+        if int(self.patch_size) < 0 or int(self.patch_size) > 64:
+            bad("patch_size", f"must be between 0 and 64, got {self.patch_size}",
+                "use 0 (automatic) or e.g. 4")
+        return self
+
+    @classmethod
+    def from_bake(cls, cfg) -> "RadiositySettings":
+        return cls(samples=int(cfg.samples), bounces=int(cfg.bounces), seed=int(cfg.seed),
+                   solver=getattr(cfg, "solver", "jacobi"),
+                   tolerance=float(getattr(cfg, "tolerance", 1e-4)),
+                   memory_limit=float(getattr(cfg, "memory_limit", 2e9)),
+                   patch_size=int(getattr(cfg, "patch_size", 0))).check()
+
+
+# ============================================================================ solvers
+
+def _norm(x: np.ndarray, area: np.ndarray) -> float:
+    return float(area @ np.abs(x @ LUMA))
+
+
+def solve(F, rho: np.ndarray, d: np.ndarray, area: np.ndarray, *, solver: str = "jacobi",
+          bounces: int = 8, tolerance: float = 1e-4) -> tuple[np.ndarray, list[float]]:
+    """Solve t = d + F (rho * t).
+
+    F: (P,P) sparse; rho, d: (P,3); area: (P,) weights of the residual norm.
+    Returns (t (P,3) float64, residuals): residuals[k] is the relative residual of the iterate
+    after iteration k (Jacobi: the relative size of bounce k+1, which iteration k+1 would add).
+    """
+    d = np.asarray(d, np.float64)
+    rho = np.asarray(rho, np.float64)
+    area = np.asarray(area, np.float64)
+    F = sp.csr_matrix(F, dtype=np.float64) if F.dtype != np.float64 else sp.csr_matrix(F)
+    res: list[float] = []
+    if bounces <= 0 or F.nnz == 0 or not d.any():
+        return d.copy(), res
+    scale = lambda t: max(_norm(t, area), 1e-300)  # noqa: E731
+    if solver == "jacobi":
+        t = d.copy()
+        step = F @ (rho * d)  # bounce 1
+        for _ in range(int(bounces)):
+            t += step
+            step = F @ (rho * step)  # the next bounce = the residual d + F(rho t) - t of t
+            res.append(_norm(step, area) / scale(t))
+            if res[-1] < tolerance:
+                break
+        return t, res
+    if solver == "gauss-seidel":
+        from scipy.sparse.linalg import spsolve_triangular
+
+        low = sp.tril(F, 0, format="csr")
+        up = sp.triu(F, 1, format="csr")
+        eye = sp.identity(F.shape[0], format="csr")
+        t = d.copy()
+        lowers = [(eye - low @ sp.diags(rho[:, c])).tocsr() for c in range(3)]
+        for _ in range(MAX_SWEEPS):
+            rhs = d + up @ (rho * t)
+            t = np.column_stack([spsolve_triangular(lowers[c], rhs[:, c], lower=True)
+                                 for c in range(3)])
+            r = d + F @ (rho * t) - t
+            res.append(_norm(r, area) / scale(t))
+            if res[-1] < tolerance:
+                break
+        return t, res
+    if solver == "progressive":
+        Fc = F.tocsc()
+        t = d.copy()
+        unshot = rho * d
+        for _ in range(MAX_SWEEPS * 10):
+            power = area * np.abs(unshot @ LUMA)
+            total = power.sum()
+            if total <= 0:
+                res.append(0.0)
+                break
+            order = np.argsort(-power, kind="stable")
+            k = int(np.searchsorted(np.cumsum(power[order]), 0.5 * total)) + 1
+            shoot = np.sort(order[:k])
+            got = Fc[:, shoot] @ unshot[shoot]
+            t += got
+            unshot[shoot] = 0.0
+            unshot += rho * got
+            res.append(_norm(F @ unshot, area) / scale(t))  # residual d + F(rho t) - t = F unshot
+            if res[-1] < tolerance:
+                break
+        return t, res
+    raise SettingsError(f"unknown radiosity solver {solver!r}", subject="solver",
+                        fix=f"use one of {', '.join(SOLVERS)}", code="E-SETTINGS")
+
+
+# ============================================================================ transport
+
+@dataclass
+class Transport:
+    """What relighting needs (saved as transport.npz beside the lightmaps).
+
+    F:             (P,P) CSR float32 form factors between patches
+    albedo:        (P,3) float32 patch reflectance; area: (P,) float64 patch area (m^2)
+    D:             (E,S,3) float32 first-bounce term of each emitter at each source, at the
+                   strengths of the bake (the world is an emitter)
+    G:             (E,S,3) float32 first indirect bounce of each emitter, gathered at the
+                   sources' ray hits (albedo x first bounce at the hit point)
+    source_patch:  (S,) int64 patch of each source; source_area: (S,) float64 its area
+    texel_atlas, texel_pixel, texel_valid: (N,) atlas, flat pixel and written-or-not (the
+                   leak guard's verdict) of the N texel sources (the first N of the S
+                   sources; the rest are fallback patches)
+    emitters:      [(name, kind)] in D's order; sizes: atlas (width, height); dilate: rings
+    solver, bounces, tolerance: how the bake solved it
+    """
+
+    F: sp.csr_matrix
+    albedo: np.ndarray
+    area: np.ndarray
+    D: np.ndarray
+    G: np.ndarray
+    source_patch: np.ndarray
+    source_area: np.ndarray
+    texel_atlas: np.ndarray
+    texel_pixel: np.ndarray
+    texel_valid: np.ndarray
+    emitters: list
+    sizes: list
+    dilate: int
+    solver: str
+    bounces: int
+    tolerance: float
+    patch_size: int = 1
+    residuals: list = field(default_factory=list)
+
+    @property
+    def num_patches(self) -> int:
+        return int(self.F.shape[0])
+
+    def direct(self, scales: np.ndarray | None = None, which: str = "D") -> np.ndarray:
+        """(S,3) float64 sum_e s_e D_e (or G_e)."""
+        s = np.ones(len(self.emitters)) if scales is None else np.asarray(scales, np.float64)
+        terms = getattr(self, which)
+        out = np.zeros(terms.shape[1:], np.float64)
+        for e in range(len(s)):
+            if s[e] != 0:
+                out += s[e] * terms[e].astype(np.float64)
+        return out
+
+    def patch_mean(self, x: np.ndarray) -> np.ndarray:
+        """(S,3) per source -> (P,3) area-weighted mean per patch."""
+        P = self.num_patches
+        w = np.bincount(self.source_patch, self.source_area, minlength=P)
+        out = np.column_stack([np.bincount(self.source_patch, self.source_area * x[:, c], minlength=P)
+                               for c in range(x.shape[1])])
+        return out / np.where(w > 0, w, 1.0)[:, None]
+
+    def texel_values(self, scales: np.ndarray | None = None) -> tuple[np.ndarray, list[float]]:
+        """Re-solve for emitter strengths ``scales`` (E,) (1 = as baked): (N,3) texel values
+        of the texel sources, and the solver's residuals."""
+        d_src = self.direct(scales)
+        if self.bounces <= 0:
+            return d_src[:len(self.texel_pixel)], []
+        g_src = self.direct(scales, "G")
+        g_p = self.patch_mean(g_src)
+        # indirect light u = g + F (rho u): bounce 1 is g, each Jacobi iteration one more
+        u_p, res = solve(self.F, self.albedo, g_p, self.area, solver=self.solver,
+                         bounces=self.bounces - 1, tolerance=self.tolerance)
+        vals = d_src + g_src + (u_p - g_p)[self.source_patch]
+        return vals[:len(self.texel_pixel)], res
+
+    def images(self, values: np.ndarray) -> list[np.ndarray]:
+        """(N,3) texel values -> one dilated (H,W,3) float32 image per atlas."""
+        from ..post import dilate
+
+        out = []
+        for a, (w, h) in enumerate(self.sizes):
+            m = (self.texel_atlas == a) & self.texel_valid
+            out.append(texel_image(self.texel_pixel[m], values[m], w, h, self.dilate))
+        return out
+
+    # ------------------------------------------------------------------ files
+
+    def save(self, path) -> None:
+        F = self.F.tocsr()
+        np.savez(path, format=np.array(TRANSPORT_FORMAT), version=np.array(1),
+                 F_data=F.data.astype(np.float32), F_indices=F.indices.astype(np.int32),
+                 F_indptr=F.indptr.astype(np.int64), F_shape=np.array(F.shape, np.int64),
+                 albedo=self.albedo.astype(np.float32), area=self.area.astype(np.float64),
+                 D=self.D.astype(np.float32), G=self.G.astype(np.float32), source_patch=self.source_patch.astype(np.int64),
+                 source_area=self.source_area.astype(np.float64),
+                 texel_atlas=self.texel_atlas.astype(np.int32),
+                 texel_pixel=self.texel_pixel.astype(np.int64),
+                 texel_valid=self.texel_valid.astype(bool),
+                 emitter_names=np.array([e[0] for e in self.emitters], dtype=object).astype(str),
+                 emitter_kinds=np.array([e[1] for e in self.emitters], dtype=object).astype(str),
+                 sizes=np.array(self.sizes, np.int64).reshape(-1, 2), dilate=np.array(self.dilate),
+                 solver=np.array(self.solver), bounces=np.array(self.bounces),
+                 tolerance=np.array(self.tolerance), patch_size=np.array(self.patch_size))
+
+    @classmethod
+    def load(cls, path) -> "Transport":
+        from ..errors import InputError
+
+        try:
+            z = np.load(path, allow_pickle=False)
+            if str(z["format"]) != TRANSPORT_FORMAT:
+                raise ValueError("not a baker transport file")
+            F = sp.csr_matrix((z["F_data"], z["F_indices"], z["F_indptr"]), shape=tuple(z["F_shape"]))
+            names = [str(x) for x in z["emitter_names"]]
+            kinds = [str(x) for x in z["emitter_kinds"]]
+            return cls(F=F, albedo=z["albedo"], area=z["area"], D=z["D"], G=z["G"],
+                       source_patch=z["source_patch"], source_area=z["source_area"],
+                       texel_atlas=z["texel_atlas"], texel_pixel=z["texel_pixel"],
+                       texel_valid=z["texel_valid"],
+                       emitters=list(zip(names, kinds)),
+                       sizes=[tuple(map(int, s)) for s in z["sizes"]], dilate=int(z["dilate"]),
+                       solver=str(z["solver"]), bounces=int(z["bounces"]),
+                       tolerance=float(z["tolerance"]), patch_size=int(z["patch_size"]))
+        except FileNotFoundError:
+            raise InputError("no radiosity transport here", subject=f'file "{path}"',
+                             fix="bake with --method radiosity (under the memory limit)",
+                             code="E-NO-TRANSPORT") from None
+        except (KeyError, ValueError, OSError) as e:
+            raise InputError(f"cannot read the transport ({e})", subject=f'file "{path}"',
+                             fix="re-bake with --method radiosity", code="E-BAD-TRANSPORT") from None
+
+
+def texel_image(pixel: np.ndarray, values: np.ndarray, w: int, h: int, rings: int) -> np.ndarray:
+    """Scatter texel values into an (h,w,3) float32 image and dilate the gutters (as the
+    path-traced bake does)."""
+    from ..post import dilate
+
+    img = np.zeros((h * w, 3), np.float32)
+    img[pixel] = values
+    filled = np.zeros(h * w, bool)
+    filled[pixel] = True
+    img, filled = img.reshape(h, w, 3), filled.reshape(h, w)
+    if rings:
+        img, _ = dilate(img, filled, rings)
+    return img
+
+
+# ============================================================================ emitters
+
+@dataclass
+class _Emitter:
+    name: str
+    kind: str          # light | material | world
+    integ: object      # a PathIntegrator view whose direct() sees only this emitter
+    sampler: object    # its LightSampler view (None for the world)
+    material: int = -1
+
+
+def _restricted(lights, mask: np.ndarray):
+    """A view of ``lights`` that selects only the entries in ``mask`` (renormalised pmf)."""
+    r = copy.copy(lights)
+    p = np.where(mask, lights.pmf, 0.0)
+    p = p / p.sum() if p.sum() > 0 else mask / mask.sum()
+    cdf = np.cumsum(p)
+    cdf[int(np.flatnonzero(p > 0)[-1]):] = 1.0
+    r.pmf, r.cdf = p, cdf
+    return r
+
+
+def build_emitters(scene, lights, env, integ) -> list[_Emitter]:
+    """One entry per light, per emissive material, and the world (the manifest's order)."""
+    no_lights = copy.copy(lights)
+    no_lights.count = 0
+    black = copy.copy(env)
+    black.black = True
+    out = []
+
+    def view(ls, world):
+        v = copy.copy(integ)
+        v.lights, v.env = ls, (env if world else black)
+        return v
+
+    for i in range(lights.num_analytic):
+        mask = np.zeros(lights.count, bool)
+        mask[i] = True
+        ls = _restricted(lights, mask)
+        out.append(_Emitter(lights.names[i], "light", view(ls, False), ls))
+    tri_mat = scene.tri_material[lights.emissive_triangles]
+    for m in np.unique(tri_mat):
+        mask = np.zeros(lights.count, bool)
+        mask[lights.num_analytic + np.flatnonzero(tri_mat == m)] = True
+        ls = _restricted(lights, mask)
+        out.append(_Emitter(scene.materials[int(m)].name, "material", view(ls, False), ls, int(m)))
+    if not env.black:
+        out.append(_Emitter("World", "world", view(no_lights, True), None))
+    return out
+
+
+# ============================================================================ the bake
+
+@dataclass
+class RadiosityResult:
+    values: list        # per atlas: (n_valid, 3) float32 texel values of the valid texels
+    images: list        # per atlas (H,W,3) float32, dilated
+    films: list         # per atlas Film of the valid texels (variance: first bounce only)
+    transport: Transport | None
+    stats: dict
+    warnings: list
+    rays: int
+
+
+class RadiosityIntegrator:
+    """Form factors and first-bounce terms for the texels of ``texel_sets``."""
+
+    def __init__(self, scene, atlas, accel, lights, env, integ, texel_sets, settings: RadiositySettings,
+                 dilate_rings: int = 4):
+        self.scene, self.atlas, self.accel = scene, atlas, accel
+        self.lights, self.env, self.integ = lights, env, integ
+        self.cfg = settings
+        self.dilate = int(dilate_rings)
+        self.texel_sets = texel_sets
+        self.emitters = build_emitters(scene, lights, env, integ)
+        self.world = next((i for i, e in enumerate(self.emitters) if e.kind == "world"), -1)
+        mats = [e for e in self.emitters if e.kind == "material"]
+        self.emitter_of_material = np.full(len(scene.materials), -1, np.int64)
+        for i, e in enumerate(self.emitters):
+            if e.kind == "material":
+                self.emitter_of_material[e.material] = i
+        self.has_emissive_tris = bool(mats)
+        self.emission = scene.triangle_emission().astype(np.float64)
+        self.geo = accel.geo_normals.astype(np.float64)
+        self.tri_area = _tri_areas(scene)
+        self._texel_sources()
+
+    # ------------------------------------------------------------------ sources and patches
+
+    def _texel_sources(self) -> None:
+        atl, row, pix, tri, area, keys, val = [], [], [], [], [], [], []
+        for a, tx in enumerate(self.texel_sets):
+            idx = np.arange(len(tx))
+            val.append(tx.valid)
+            atl.append(np.full(len(idx), a, np.int32))
+            row.append(idx)
+            pix.append(tx.pixel[idx])
+            tri.append(tx.triangle[idx].astype(np.int64))
+            ws = tx.world_size[idx].astype(np.float64)
+            area.append(ws * ws * np.maximum(tx.coverage[idx].astype(np.float64), 1e-3))
+            keys.append((np.int64(a) << np.int64(32)) + tx.pixel[idx].astype(np.int64))
+        cat = lambda xs, dt: np.concatenate(xs).astype(dt) if xs else np.zeros(0, dt)  # noqa: E731
+        self.t_atlas = cat(atl, np.int32)
+        self.t_row = cat(row, np.int64)
+        self.t_pixel = cat(pix, np.int64)
+        self.t_tri = cat(tri, np.int64)
+        self.t_area = cat(area, np.float64)
+        self.t_key = cat(keys, np.int64)
+        self.t_valid = cat(val, bool)
+        self.num_texels = len(self.t_pixel)
+
+    def _patch_ids(self, k: int) -> np.ndarray:
+        """(N,) patch of each texel source for k x k blocks (0 .. P_texel-1)."""
+        if k <= 1 or self.num_texels == 0:
+            return np.arange(self.num_texels, dtype=np.int64)
+        w = np.array([self.texel_sets[a].width for a in range(len(self.texel_sets))], np.int64)[self.t_atlas]
+        x, y = self.t_pixel % w, self.t_pixel // w
+        g = self.geo[self.t_tri]
+        ax = np.argmax(np.abs(g), axis=1)
+        major = ax * 2 + (g[np.arange(len(g)), ax] < 0)
+        key = np.column_stack([self.t_atlas, self.scene.tri_object[self.t_tri], major, y // k, x // k])
+        _, inv = np.unique(key, axis=0, return_inverse=True)
+        return inv.reshape(-1).astype(np.int64)
+
+    def _lookup_tables(self, patch_of_texel: np.ndarray) -> None:
+        """Per-atlas pixel -> patch tables: ``lut_exact`` (the pixel's own texel), ``lut``
+        (nearest texel within NEAREST_TEXEL) and ``lut_texel`` (the same, texel index)."""
+        from scipy.ndimage import distance_transform_edt
+
+        texel_luts = []
+        self.lut_offset = np.zeros(len(self.texel_sets) + 1, np.int64)
+        luts, exact = [], []
+        for a, tx in enumerate(self.texel_sets):
+            w, h = tx.width, tx.height
+            grid = np.full(h * w, -1, np.int64)
+            m = self.t_atlas == a
+            grid[self.t_pixel[m]] = patch_of_texel[m]
+            grid = grid.reshape(h, w)
+            exact.append(grid.reshape(-1).copy())
+            tgrid = np.full(h * w, -1, np.int64)
+            tgrid[self.t_pixel[m]] = np.flatnonzero(m)
+            tgrid = tgrid.reshape(h, w)
+            if (grid >= 0).any() and (grid < 0).any():
+                dist, (iy, ix) = distance_transform_edt(grid < 0, return_indices=True)
+                grid = np.where(dist <= NEAREST_TEXEL, grid[iy, ix], -1)
+                tgrid = np.where(dist <= NEAREST_TEXEL, tgrid[iy, ix], -1)
+            luts.append(grid.reshape(-1))
+            texel_luts.append(tgrid.reshape(-1))
+            self.lut_offset[a + 1] = self.lut_offset[a] + h * w
+        self.lut = np.concatenate(luts) if luts else np.zeros(0, np.int64)
+        self.lut_exact = np.concatenate(exact) if exact else np.zeros(0, np.int64)
+        self.lut_texel = np.concatenate(texel_luts) if texel_luts else np.zeros(0, np.int64)
+        self.sizes = [(tx.width, tx.height) for tx in self.texel_sets]
+
+    # ------------------------------------------------------------------ memory
+
+    def estimate_bytes(self, k: int) -> int:
+        """Upper bound on the transport's memory for patch size k (before tracing)."""
+        n, R, E = self.num_texels, int(self.cfg.samples), max(len(self.emitters), 1)
+        P = n if k <= 1 else max(1, int(np.ceil(n / (k * k) * 1.3)))  # blocks cut by charts
+        nnz = n * R if k <= 1 else P * min(R * k * k, P)
+        fallback = 2 * self.scene.num_triangles * 8
+        return int(2 * 8 * nnz + 8 * P + E * n * 3 * 4 + n * 80 + fallback)
+
+    # ------------------------------------------------------------------ sampling
+
+    def _source_points(self, src: np.ndarray, u: np.ndarray):
+        """SurfacePoints, triangle and barycentrics at jitter u (M,2) of sources ``src``."""
+        pos = np.zeros((len(src), 3))
+        ns = np.zeros((len(src), 3))
+        ng = np.zeros((len(src), 3))
+        tri = np.zeros(len(src), np.int64)
+        bary = np.zeros((len(src), 2))
+        tex = src < self.num_texels
+        fbk = self.fb_key[np.maximum(src - self.num_texels, 0)] if len(self.fb_key) else np.zeros(len(src), np.int64)
+        back = ~tex & (fbk >= 2 * self.scene.num_triangles)  # the back of a texel
+        texel = np.where(tex, src, np.where(back, fbk - 2 * self.scene.num_triangles, 0))
+        if (tex | back).any():
+            from ..raster import sample_points
+
+            ii = np.flatnonzero(tex | back)
+            s = texel[ii]
+            for a in np.unique(self.t_atlas[s]):
+                jj = ii[self.t_atlas[s] == a]
+                rows = self.t_row[texel[jj]]
+                tx = self.texel_sets[int(a)]
+                view = SimpleNamespace(triangle=tx.triangle[rows], atlas=int(a),
+                                       x=(tx.pixel[rows] % tx.width).astype(np.int64),
+                                       y=(tx.pixel[rows] // tx.width).astype(np.int64))
+                p, n, b = sample_points(self.scene, self.atlas, view, u[jj])
+                p = np.asarray(p, np.float64)
+                b = np.asarray(b, np.float64)
+                # a jittered point outside its triangle is clamped onto the triangle's edge;
+                # where that edge is a crease (a wall meeting the floor) the point lies in the
+                # other surface's plane and rays leave through it. Pull such points inside.
+                b3 = np.column_stack([1.0 - b.sum(1), b])
+                edge = b3.min(1) < EDGE_INSET
+                if edge.any():
+                    t_e = view.triangle[edge].astype(np.int64)
+                    b3e = (1.0 - 3 * EDGE_INSET) * np.clip(b3[edge], 0, None) + EDGE_INSET
+                    b3e /= b3e.sum(1, keepdims=True)
+                    tp = self.scene.triangle_positions()[t_e].astype(np.float64)
+                    p[edge] = np.einsum("nk,nkj->nj", b3e, tp)
+                    b[edge] = b3e[:, 1:]
+                    n = np.asarray(n, np.float64)
+                    n[edge] = shading_normal(self.scene, t_e, b3e[:, 1:])
+                moved = tx.moved[rows]
+                if moved.any():
+                    p[moved] = tx.position[rows[moved]]
+                pos[jj], ns[jj], bary[jj] = p, n, b
+                ng[jj] = tx.geo_normal[rows]
+                tri[jj] = tx.triangle[rows]
+        if back.any():
+            ns[back], ng[back] = -ns[back], -ng[back]
+        fb = np.flatnonzero(~tex & ~back)
+        if fb.size:
+            k = fbk[fb]
+            t = k // 2
+            side = np.where(k % 2 == 0, 1.0, -1.0)[:, None]
+            b = sample_triangle(u[fb])
+            tp = self.scene.triangle_positions()[t].astype(np.float64)
+            pos[fb] = tp[:, 0] + b[:, :1] * (tp[:, 1] - tp[:, 0]) + b[:, 1:] * (tp[:, 2] - tp[:, 0])
+            g = self.geo[t] * side
+            n = shading_normal(self.scene, t, b)
+            n = np.where((np.einsum("ij,ij->i", n, g) < 0)[:, None], -n, n)
+            pos[fb], ns[fb], ng[fb], tri[fb], bary[fb] = pos[fb], n, g, t, b
+        return SurfacePoints(pos, ns, ng), tri, bary
+
+    def _sampler(self, keys: np.ndarray) -> TexelSampler:
+        return TexelSampler(keys, int(self.cfg.samples), DIMS, int(self.cfg.seed))
+
+    def _chunks(self, n_src: int):
+        per = max(1, RAYS_PER_CHUNK // max(int(self.cfg.samples), 1))
+        return [(a, min(a + per, n_src)) for a in range(0, n_src, per)]
+
+    def _rays(self, sampler, lo, hi, src_offset=0):
+        R = int(self.cfg.samples)
+        local = np.repeat(np.arange(lo, hi), R)
+        s = np.tile(np.arange(R), hi - lo)
+        u = sampler.get(local, s, 0, DIMS)
+        return local + src_offset, u
+
+    def _cosine(self, pts: SurfacePoints, u: np.ndarray):
+        wi = to_world(sample_cosine_hemisphere(u), pts.normal)
+        above = np.einsum("ij,ij->i", wi, pts.geo_normal) > 0
+        org = self.accel.offset_origins(pts.position, pts.geo_normal, wi)
+        tri, t, hu, hv = self.accel.intersect(org, wi)
+        return wi, above, tri.astype(np.int64), t, np.column_stack([hu, hv]).astype(np.float64)
+
+    def _hit_patch(self, wi, tri, bary):
+        """Patches that the hits (tri >= 0) land on, with weights.
+
+        A hit on the front of a baked triangle is looked up in its atlas bilinearly, as an
+        engine samples a lightmap: the (up to) four texels around it, weighted, the missing
+        ones (gutters) left out; with none of the four, the nearest texel; with none within
+        NEAREST_TEXEL (or on a back face, or unbaked geometry), its fallback patch.
+        Returns (hit (K,), patch (K,) with -1 where the fallback patch is not made yet,
+        weight (K,), fallback key (K,) = 2 * triangle + back); weights of one hit sum to 1."""
+        front = np.einsum("ij,ij->i", wi, self.geo[tri]) < 0
+        key = 2 * tri + (~front)
+        a = self.atlas.tri_atlas[tri]
+        to_fallback = ~(front & (a >= 0))
+        parts = []
+        bk = np.flatnonzero(~front & (a >= 0))
+        if bk.size:  # the back of a baked triangle: the back of its texel
+            uv = interpolate(self.atlas.uvs, tri[bk], bary[bk])
+            sz = np.array(self.sizes, np.int64).reshape(-1, 2)[a[bk]]
+            x = np.clip(np.floor(uv[:, 0] * sz[:, 0]).astype(np.int64), 0, sz[:, 0] - 1)
+            y = np.clip(np.floor((1.0 - uv[:, 1]) * sz[:, 1]).astype(np.int64), 0, sz[:, 1] - 1)
+            tex = self.lut_texel[self.lut_offset[a[bk]] + y * sz[:, 0] + x]
+            key[bk] = np.where(tex >= 0, 2 * self.scene.num_triangles + tex, key[bk])
+        i = np.flatnonzero(~to_fallback)
+        if i.size and not BILINEAR:
+            uv = interpolate(self.atlas.uvs, tri[i], bary[i])
+            sz = np.array(self.sizes, np.int64).reshape(-1, 2)[a[i]]
+            x = np.clip(np.floor(uv[:, 0] * sz[:, 0]).astype(np.int64), 0, sz[:, 0] - 1)
+            y = np.clip(np.floor((1.0 - uv[:, 1]) * sz[:, 1]).astype(np.int64), 0, sz[:, 1] - 1)
+            p = self.lut[self.lut_offset[a[i]] + y * sz[:, 0] + x]
+            to_fallback[i[p < 0]] = True
+            parts.append((i[p >= 0], p[p >= 0], np.ones(int((p >= 0).sum()))))
+        elif i.size:
+            uv = interpolate(self.atlas.uvs, tri[i], bary[i])
+            sz = np.array(self.sizes, np.int64).reshape(-1, 2)[a[i]]
+            W, H = sz[:, 0], sz[:, 1]
+            base = self.lut_offset[a[i]]
+            fx = uv[:, 0] * W - 0.5
+            fy = (1.0 - uv[:, 1]) * H - 0.5
+            x0, y0 = np.floor(fx).astype(np.int64), np.floor(fy).astype(np.int64)
+            ax, ay = fx - x0, fy - y0
+            pat = np.full((i.size, 4), -1, np.int64)
+            wt = np.zeros((i.size, 4))
+            for c, (dx, dy) in enumerate(((0, 0), (1, 0), (0, 1), (1, 1))):
+                x, y = x0 + dx, y0 + dy
+                inside = (x >= 0) & (x < W) & (y >= 0) & (y < H)
+                p = np.where(inside, self.lut_exact[base + np.clip(y, 0, H - 1) * W + np.clip(x, 0, W - 1)], -1)
+                pat[:, c] = p
+                wt[:, c] = np.where(p >= 0, (ax if dx else 1 - ax) * (ay if dy else 1 - ay), 0.0)
+            tot = wt.sum(1)
+            good = tot > 1e-9
+            wt[good] /= tot[good, None]
+            bad = np.flatnonzero(~good)
+            if bad.size:
+                x = np.clip(np.floor(uv[bad, 0] * W[bad]).astype(np.int64), 0, W[bad] - 1)
+                y = np.clip(np.floor((1.0 - uv[bad, 1]) * H[bad]).astype(np.int64), 0, H[bad] - 1)
+                p = self.lut[base[bad] + y * W[bad] + x]
+                pat[bad] = -1
+                wt[bad] = 0.0
+                pat[bad, 0] = p
+                wt[bad, 0] = (p >= 0).astype(np.float64)
+                to_fallback[i[bad[p < 0]]] = True
+            k_i, k_c = np.nonzero(wt > 0)
+            parts.append((i[k_i], pat[k_i, k_c], wt[k_i, k_c]))
+        j = np.flatnonzero(to_fallback)
+        if j.size:
+            parts.append((j, self.fb_patch[key[j]], np.ones(j.size)))
+        if not parts:
+            z = np.zeros(0, np.int64)
+            return z, z, np.zeros(0), z
+        hit = np.concatenate([p[0] for p in parts])
+        patch = np.concatenate([p[1] for p in parts])
+        weight = np.concatenate([p[2] for p in parts])
+        return hit, patch, weight, key[hit]
+
+    # ------------------------------------------------------------------ first pass
+
+    def _first_bounce(self, pts: SurfacePoints, u_nee: np.ndarray, u_cos: np.ndarray):
+        """Emission reaching ``pts`` directly, per emitter: the path tracer's first vertex
+        (next-event estimation plus the cosine ray's own find, MIS-weighted).
+        Returns (d_e (E,M,3), wi, above, tri, t, bary) of the cosine ray."""
+        E = len(self.emitters)
+        d_e = np.zeros((E, len(u_nee), 3))
+        for e, em in enumerate(self.emitters):
+            d_e[e] = em.integ.direct(pts, u_nee)
+        wi, above, tri, t, bary = self._cosine(pts, u_cos)
+        pdf_bsdf = np.maximum(np.einsum("ij,ij->i", wi, pts.normal), 0.0) / np.pi
+        miss = np.flatnonzero((tri < 0) & above)
+        if self.world >= 0 and miss.size:
+            w = power_heuristic(pdf_bsdf[miss], self.env.pdf(wi[miss]))
+            d_e[self.world, miss] += self.env.eval(wi[miss]) * w[:, None]
+        hit = np.flatnonzero((tri >= 0) & above)
+        if self.has_emissive_tris and hit.size:
+            em_of = self.emitter_of_material[self.scene.tri_material[tri[hit]]]
+            glow = (em_of >= 0) & (self.lights.entry_of_triangle[tri[hit]] >= 0)
+            for e in np.unique(em_of[glow]):
+                j = hit[glow & (em_of == e)]
+                pl = self.emitters[e].sampler.triangle_pdf(tri[j], pts.position[j], wi[j],
+                                                           t[j].astype(np.float64))
+                d_e[e, j] += self.emission[tri[j]] * power_heuristic(pdf_bsdf[j], pl)[:, None]
+        return d_e, wi, above, tri, t, bary
+
+    def _hit_points(self, pts: SurfacePoints, wi, tri, t, bary) -> SurfacePoints:
+        """Surface points where cosine rays from ``pts`` hit (normals facing the ray)."""
+        org = self.accel.offset_origins(pts.position, pts.geo_normal, wi).astype(np.float64)
+        pos = org + wi * t[:, None].astype(np.float64)
+        ng = self.geo[tri]
+        ng = np.where((np.einsum("ij,ij->i", ng, wi) > 0)[:, None], -ng, ng)
+        ns = shading_normal(self.scene, tri, bary)
+        ns = np.where((np.einsum("ij,ij->i", ns, ng) < 0)[:, None], -ns, ns)
+        return SurfacePoints(pos, ns, ng)
+
+    def _first_pass(self, src_lo, src_hi, sampler, offset, acc, record, tick, cancel):
+        """Trace sources [src_lo, src_hi) (local indices into ``sampler``'s keys; global =
+        local + offset): first-bounce terms into ``acc``, hit pairs into ``record``.
+
+        D: the first bounce at the source. G: the first *indirect* bounce, gathered exactly:
+        albedo x first bounce at each cosine ray's hit point (not the hit patch's average,
+        which is wrong where the irradiance changes by orders of magnitude inside a texel,
+        e.g. a ceiling next to a light). Bounces beyond it come from the patches."""
+        R = int(self.cfg.samples)
+        E = len(self.emitters)
+        gather = int(self.cfg.bounces) > 0
+        for lo, hi in self._chunks(src_hi - src_lo):
+            if cancel is not None and cancel():
+                raise Cancelled("the bake was cancelled", fix="earlier outputs are unchanged")
+            local, u = self._rays(sampler, src_lo + lo, src_lo + hi)
+            src = local + offset
+            pts, stri, sbary = self._source_points(src, u[:, 0:2])
+            row = src - acc["base"]
+            alb = self.integ.albedo(stri, sbary)
+            d_e, wi, above, tri, t, bary = self._first_bounce(pts, u[:, 2:7], u[:, 7:9])
+            hit = np.flatnonzero((tri >= 0) & above)
+            g_e = np.zeros_like(d_e)
+            if gather and hit.size:
+                hp = self._hit_points(SurfacePoints(pts.position[hit], pts.normal[hit],
+                                                    pts.geo_normal[hit]), wi[hit], tri[hit],
+                                      t[hit], bary[hit])
+                d2, *_ = self._first_bounce(hp, u[hit, 9:14], u[hit, 14:16])
+                g_e[:, hit] = d2 * self.integ.albedo(tri[hit], bary[hit])[None]
+            per_ray = d_e.sum(axis=0) + g_e.sum(axis=0)
+            nsrc = acc["alb"].shape[0]
+            for c in range(3):
+                acc["alb"][:, c] += np.bincount(row, alb[:, c], minlength=nsrc)
+                acc["sum"][:, c] += np.bincount(row, per_ray[:, c], minlength=nsrc)
+                acc["sq"][:, c] += np.bincount(row, per_ray[:, c] ** 2, minlength=nsrc)
+                for e in range(E):
+                    acc["D"][e, :, c] += np.bincount(row, d_e[e, :, c], minlength=nsrc)
+                    if gather:
+                        acc["G"][e, :, c] += np.bincount(row, g_e[e, :, c], minlength=nsrc)
+            if hit.size:
+                h, patch, weight, key = self._hit_patch(wi[hit], tri[hit], bary[hit])
+                record(src[hit[h]], patch, weight, key)
+            tick(len(src))
+
+    # ------------------------------------------------------------------ driver
+
+    def run(self, progress: Callable[[str, float], None] | None = None,
+            cancel: Callable[[], bool] | None = None) -> RadiosityResult:
+        t0 = time.perf_counter()
+        cfg = self.cfg
+        say = progress or (lambda stage, frac: None)
+        warnings: list[str] = []
+        R, E, N = int(cfg.samples), len(self.emitters), self.num_texels
+        # ---- patch size from the memory estimate
+        limit = float(cfg.memory_limit)
+        sizes = [int(cfg.patch_size)] if cfg.patch_size else list(PATCH_SIZES)
+        k = next((s for s in sizes if self.estimate_bytes(s) <= limit), None)
+        matrix_free = k is None
+        if matrix_free:
+            k = 1
+            warnings.append(
+                f"radiosity: the transport would need about {self.estimate_bytes(k) / 1e9:.2f} GB "
+                f"(limit {limit / 1e9:.2f} GB): matrix-free gathering (every bounce re-traces its "
+                f"rays), no transport.npz, so this bake cannot be relit")
+        estimate = self.estimate_bytes(k)
+        patch_of_texel = self._patch_ids(k)
+        P_tex = int(patch_of_texel.max()) + 1 if N else 0
+        self._lookup_tables(patch_of_texel)
+        T = self.scene.num_triangles
+        self.fb_patch = np.full(2 * T + N, -1, np.int64)
+        self.fb_key = np.zeros(0, np.int64)
+        # ---- accumulators (grow as fallback patches appear)
+        acc = {"base": 0, "alb": np.zeros((N, 3)), "sum": np.zeros((N, 3)), "sq": np.zeros((N, 3)),
+               "D": np.zeros((E, N, 3)), "G": np.zeros((E, N, 3))}
+        pending_keys: list[np.ndarray] = []
+        src_patch = [patch_of_texel]
+        done = [0]
+        expected = [N * R]
+
+        def tick(n):
+            done[0] += n
+            say("bake", min(done[0] / max(expected[0], 1), 1.0))
+
+        triplets: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []  # (source, patch, count)
+        unresolved: list[tuple[np.ndarray, np.ndarray]] = []  # (source, fallback key)
+
+        def record(src, patch, weight, key):
+            new = patch < 0
+            if new.any():
+                pending_keys.append(np.unique(key[new]))
+                if not matrix_free:
+                    unresolved.append((src[new].astype(np.int64), key[new], weight[new]))
+            if matrix_free:
+                return
+            ok = ~new
+            comb = (src[ok].astype(np.int64) << np.int64(32)) | patch[ok]
+            uq, inv = np.unique(comb, return_inverse=True)
+            triplets.append(((uq >> np.int64(32)).astype(np.int32),
+                             (uq & np.int64(0xFFFFFFFF)).astype(np.int32),
+                             np.bincount(inv.reshape(-1), weight[ok]).astype(np.float32)))
+
+        # ---- round 0: the texels
+        texel_sampler = self._sampler(self.t_key)
+        self._first_pass(0, N, texel_sampler, 0, acc, record, tick, cancel)
+        # ---- fallback rounds
+        n_src = N
+        fb_samplers = []
+        for rnd in range(MAX_FALLBACK_ROUNDS):
+            if not pending_keys:
+                break
+            keys = np.unique(np.concatenate(pending_keys))
+            pending_keys.clear()
+            keys = keys[self.fb_patch[keys] < 0]
+            if not keys.size:
+                break
+            first = n_src - N
+            self.fb_patch[keys] = P_tex + first + np.arange(len(keys))
+            self.fb_key = np.concatenate([self.fb_key, keys])
+            src_patch.append(P_tex + first + np.arange(len(keys)))
+            grow = len(keys)
+            for name in ("alb", "sum", "sq"):
+                acc[name] = np.concatenate([acc[name], np.zeros((grow, 3))])
+            for name in ("D", "G"):
+                acc[name] = np.concatenate([acc[name], np.zeros((E, grow, 3))], axis=1)
+            expected[0] += grow * R
+            fkeys = (np.int64(1) << np.int64(48)) + keys.astype(np.int64)
+            smp = self._sampler(fkeys)
+            fb_samplers.append((n_src, smp))
+            self._first_pass(0, grow, smp, n_src, acc, record, tick, cancel)
+            n_src += grow
+        if pending_keys:
+            left = int(np.unique(np.concatenate(pending_keys)).size)
+            warnings.append(f"radiosity: {left} surface(s) still unseen after "
+                            f"{MAX_FALLBACK_ROUNDS} fallback rounds: their light is dropped")
+        source_patch = np.concatenate(src_patch)
+        P = P_tex + (n_src - N)
+        fk = self.fb_key
+        source_area = np.concatenate([self.t_area, np.where(
+            fk >= 2 * T, self.t_area[np.clip(fk - 2 * T, 0, max(N - 1, 0))] if N else 0.0,
+            self.tri_area[np.minimum(fk // 2, T - 1)])])
+        albedo_src = acc["alb"] / R
+        D = (acc["D"] / R).astype(np.float32)
+        G = (acc["G"] / R).astype(np.float32)
+        # ---- the transport
+        patch_w = np.bincount(source_patch, source_area, minlength=P)
+        patch_albedo = np.column_stack([np.bincount(source_patch, source_area * albedo_src[:, c], minlength=P)
+                                        for c in range(3)]) / np.where(patch_w > 0, patch_w, 1)[:, None]
+        tp = Transport(F=sp.csr_matrix((P, P), dtype=np.float32), albedo=patch_albedo.astype(np.float32),
+                       area=patch_w, D=D, G=G, source_patch=source_patch, source_area=source_area,
+                       texel_atlas=self.t_atlas, texel_pixel=self.t_pixel, texel_valid=self.t_valid,
+                       emitters=[(e.name, e.kind) for e in self.emitters], sizes=self.sizes,
+                       dilate=self.dilate, solver=cfg.solver, bounces=int(cfg.bounces),
+                       tolerance=float(cfg.tolerance), patch_size=k)
+        say("solve", 0.0)
+        t_solve = time.perf_counter()
+        if not matrix_free:
+            for s_, k_, w_ in unresolved:
+                pcol = self.fb_patch[k_]
+                ok = pcol >= 0
+                triplets.append((s_[ok].astype(np.int32), pcol[ok].astype(np.int32),
+                                 w_[ok].astype(np.float32)))
+            unresolved.clear()
+            if triplets:
+                r = np.concatenate([x[0] for x in triplets])
+                c = np.concatenate([x[1] for x in triplets])
+                n = np.concatenate([x[2] for x in triplets])
+                triplets.clear()
+                wgt = n * (source_area[r] / (R * patch_w[source_patch[r]]))
+                F = sp.coo_matrix((wgt, (source_patch[r], c)), shape=(P, P)).tocsr()
+                F.sum_duplicates()
+                tp.F = F.astype(np.float32)
+                del r, c, n, wgt, F
+            values, res = tp.texel_values()
+            transport = tp
+        else:
+            values, res = self._matrix_free(tp, texel_sampler, fb_samplers, n_src, cancel)
+            transport = None
+        t_solve = time.perf_counter() - t_solve
+        values = values.astype(np.float32)
+        # ---- images and films
+        images, films, per_atlas = [], [], []
+        for a, tx in enumerate(self.texel_sets):
+            m = (self.t_atlas == a) & self.t_valid
+            v = values[m]
+            per_atlas.append(v)
+            images.append(texel_image(self.t_pixel[m], v, tx.width, tx.height, self.dilate))
+            idx = np.flatnonzero(m)
+            film = Film.zeros(len(idx))
+            # first-bounce statistics, shifted by the (noise-free given F) indirect part
+            shift = values[idx].astype(np.float64) - acc["sum"][idx] / R
+            film.sum[:] = values[idx].astype(np.float64) * R
+            film.sum_sq[:] = acc["sq"][idx] + 2 * shift * acc["sum"][idx] + R * shift ** 2
+            film.count[:] = R
+            films.append(film)
+        nnz = int(tp.F.nnz) if not matrix_free else 0
+        stats = {"radiosity": {
+            "solver": cfg.solver, "patch_size": int(k), "patches": int(P), "texel_patches": int(P_tex),
+            "fallback_patches": int(n_src - N), "emitters": [e.name for e in self.emitters],
+            "matrix_free": bool(matrix_free), "estimated_bytes": int(estimate),
+            "transport_bytes": int(nnz * 8 + (P + 1) * 8 + D.nbytes) if not matrix_free else 0,
+            "form_factor_nonzeros": nnz, "iterations": len(res),
+            "residuals": [float(f"{x:.4g}") for x in res],
+            "solve_seconds": round(t_solve, 4), "seconds": round(time.perf_counter() - t0, 3)}}
+        return RadiosityResult(per_atlas, images, films, transport, stats, warnings,
+                               int(self.accel.rays_traced))
+
+    # ------------------------------------------------------------------ matrix-free
+
+    def _matrix_free(self, tp: Transport, texel_sampler, fb_samplers, n_src, cancel):
+        """Jacobi gathering without F: every iteration re-traces the same rays from every
+        source and gathers albedo x the last bounce of the patch each ray hits (residuals:
+        the relative size of the bounce just added)."""
+        R = int(self.cfg.samples)
+        d_src = tp.direct()
+        if self.cfg.bounces <= 0:
+            return d_src[:self.num_texels], []
+        g_src = tp.direct(which="G")
+        g_p = tp.patch_mean(g_src)
+        u_p = g_p.copy()
+        step_p = g_p
+        res = []
+        groups = [(0, self.num_texels, texel_sampler, 0)] + [
+            (0, (fb_samplers[i + 1][0] if i + 1 < len(fb_samplers) else n_src) - off, smp, off)
+            for i, (off, smp) in enumerate(fb_samplers)]
+        for _ in range(int(self.cfg.bounces) - 1):
+            radiosity = tp.albedo.astype(np.float64) * step_p
+            gathered = np.zeros((n_src, 3))
+            for lo_all, hi_all, smp, off in groups:
+                for lo, hi in self._chunks(hi_all - lo_all):
+                    if cancel is not None and cancel():
+                        raise Cancelled("the bake was cancelled", fix="earlier outputs are unchanged")
+                    local, u = self._rays(smp, lo, hi)
+                    src = local + off
+                    pts, _, _ = self._source_points(src, u[:, 0:2])
+                    wi, above, tri, t, bary = self._cosine(pts, u[:, 7:9])
+                    hit = np.flatnonzero((tri >= 0) & above)
+                    if not hit.size:
+                        continue
+                    h, patch, weight, key = self._hit_patch(wi[hit], tri[hit], bary[hit])
+                    bad = patch < 0
+                    patch[bad] = self.fb_patch[key[bad]]
+                    ok = patch >= 0
+                    s, p, w = src[hit[h[ok]]], patch[ok], weight[ok]
+                    for c in range(3):
+                        gathered[:, c] += np.bincount(s, radiosity[p, c] * w, minlength=n_src)
+            step_p = tp.patch_mean(gathered / R)
+            u_p = u_p + step_p
+            res.append(_norm(step_p, tp.area) / max(_norm(u_p, tp.area), 1e-300))
+            if res[-1] < self.cfg.tolerance:
+                break
+        vals = d_src + g_src + (u_p - g_p)[tp.source_patch]
+        return vals[:self.num_texels], res
+
+
+def _tri_areas(scene) -> np.ndarray:
+    p = scene.triangle_positions().astype(np.float64)
+    return 0.5 * np.linalg.norm(np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]), axis=1)
+
+
+def bake_radiosity(scene, atlas, accel, lights, env, integ, texel_sets, cfg,
+                   progress=None, cancel=None) -> RadiosityResult:
+    """The pipeline's entry point (cfg: BakeSettings)."""
+    settings = RadiositySettings.from_bake(cfg)
+    r = RadiosityIntegrator(scene, atlas, accel, lights, env, integ, texel_sets, settings,
+                            dilate_rings=int(cfg.dilate))
+    return r.run(progress, cancel)

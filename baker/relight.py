@@ -1,0 +1,110 @@
+"""``baker relight``: new strengths for lights, emissive materials or the world of a radiosity
+bake, without tracing a ray.
+
+    baker relight OUTDIR --emitter NAME=SCALE [--emitter NAME=SCALE ...] [--out DIR]
+
+Form factors do not depend on the lights, and every first-bounce term is stored per emitter
+(transport.npz, see baker/integrators/radiosity.py), so new strengths are one sparse solve.
+
+- NAME is a name from the manifest's ``emitters`` list (a light, an emissive material, or
+  ``World``); SCALE (>= 0) multiplies that emitter's strength *at bake time*: relighting twice
+  with ``light=2`` gives twice the baked light, not four times. Emitters not named keep the
+  scale the folder already has (``manifest["relight"]["scales"]``, 1 after a bake).
+- Without ``--out`` the folder is replaced in place, atomically (a staging folder beside it is
+  swapped in whole; a failure leaves it exactly as it was). With ``--out DIR`` a new folder in
+  the same format is written and OUTDIR is untouched. Unchanged files (scene.npz,
+  lightmapped.blend, transport.npz) are hard-linked when possible, else copied.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import time
+from pathlib import Path
+
+import numpy as np
+
+from .errors import InputError, SettingsError
+
+
+def parse_emitters(items: list[str]) -> dict[str, float]:
+    out = {}
+    for it in items or []:
+        name, sep, val = it.rpartition("=")
+        try:
+            scale = float(val)
+        except ValueError:
+            scale = float("nan")
+        if not sep or not name or not np.isfinite(scale) or scale < 0:
+            raise SettingsError(f"bad --emitter {it!r}", subject="relight",
+                                fix="use NAME=SCALE with a scale >= 0, e.g. --emitter Light=2",
+                                code="E-RELIGHT-EMITTER")
+        out[name] = scale
+    return out
+
+
+def relight(folder, scales: dict[str, float], out=None) -> dict:
+    """Re-solve a radiosity bake in ``folder`` for new emitter ``scales`` {name: scale};
+    write the result to ``out`` (default: ``folder``, replaced atomically). Returns the new
+    manifest."""
+    from .integrators.radiosity import Transport
+    from .io import preview, read_json, staged_directory, write_exr, write_json, write_png
+
+    t0 = time.perf_counter()
+    folder = Path(folder)
+    manifest = read_json(folder / "manifest.json")
+    name = manifest.get("transport")
+    if not name:
+        raise InputError("this bake has no radiosity transport", subject=f'folder "{folder}"',
+                         fix="re-bake with --method radiosity (within its memory limit)",
+                         code="E-NO-TRANSPORT")
+    tp = Transport.load(folder / name)
+    names = [e[0] for e in tp.emitters]
+    unknown = sorted(set(scales) - set(names))
+    if unknown:
+        raise SettingsError(f"unknown emitter(s) {unknown}", subject="relight",
+                            fix=f"use one of {names}", code="E-RELIGHT-EMITTER")
+    current = dict(manifest.get("relight", {}).get("scales", {}))
+    s = np.array([float(scales.get(n, current.get(n, 1.0))) for n in names])
+    values, res = tp.texel_values(s)
+    images = tp.images(values)
+    target = Path(out) if out is not None else folder
+    new = dict(manifest)
+    new["relight"] = {"scales": dict(zip(names, map(float, s))), "from": str(folder),
+                      "iterations": len(res), "residuals": [float(f"{x:.4g}") for x in res],
+                      "seconds": round(time.perf_counter() - t0, 4)}
+    with staged_directory(target) as stage:
+        for a, img in zip(new["atlases"], images):
+            write_exr(stage / a["file"], img)
+            write_png(stage / a["preview"], preview(img))
+        written = {a["file"] for a in new["atlases"]} | {a["preview"] for a in new["atlases"]}
+        for f in folder.iterdir():
+            if f.is_file() and f.name not in written and f.name != "manifest.json":
+                try:
+                    os.link(f, stage / f.name)
+                except OSError:
+                    shutil.copy2(f, stage / f.name)
+        new["relight"]["seconds"] = round(time.perf_counter() - t0, 4)
+        write_json(stage / "manifest.json", new)
+    return new
+
+
+def _run(args) -> int:
+    m = relight(args.folder, parse_emitters(args.emitter), out=args.out)
+    if not args.quiet:
+        r = m["relight"]
+        print(f"relit {args.folder}: {', '.join(f'{k}={v:g}' for k, v in r['scales'].items())} "
+              f"in {r['seconds']:.2f} s -> {args.out or args.folder}/")
+    return 0
+
+
+def add_cli(subparsers) -> None:
+    p = subparsers.add_parser("relight", help="new light strengths for a radiosity bake, no ray tracing")
+    p.add_argument("folder", help="a folder written by baker bake --method radiosity")
+    p.add_argument("--emitter", action="append", default=[], metavar="NAME=SCALE",
+                   help="multiply an emitter's baked strength (repeatable; names: manifest emitters)")
+    p.add_argument("--out", help="write a new folder instead of replacing FOLDER in place")
+    p.add_argument("--quiet", action="store_true")
+    p.add_argument("--debug", action="store_true", help="show tracebacks")
+    p.set_defaults(run=_run)

@@ -1,0 +1,258 @@
+"""Radiosity (issue 5): Monte Carlo form factors against closed forms, reciprocity, closure,
+the furnace, the three solvers, matrix-free gathering, relighting.
+
+Statistical assertions use fixed seeds and |Z| < 4 (two-sided ~6e-5) unless said otherwise.
+A form factor estimated from N rays has variance F (1 - F) / N.
+"""
+
+import json
+import time
+
+import numpy as np
+import pytest
+
+import baker
+from baker.integrators.radiosity import Transport, solve
+from baker.relight import relight
+from baker.scene import Light, Material, from_objects
+
+from _scenes import box_inside, mat4, quad
+from conftest import CORNELL_OBJ, z_within
+
+
+def bake(scene, **kw):
+    kw.setdefault("samples", 64)
+    kw.setdefault("bounces", 1)
+    return baker.bake(scene, write=False, method="radiosity", **kw)
+
+
+def patch_objects(res) -> np.ndarray:
+    """(P,) object of every texel patch (-1: fallback patches)."""
+    T = res.transport
+    obj = np.concatenate([res.scene.tri_object[tx.triangle] for tx in res.texels])
+    out = np.full(T.num_patches, -1)
+    out[T.source_patch[:len(T.texel_pixel)]] = obj
+    return out
+
+
+def object_ff(res, a, b):
+    """Area-weighted form factor from object a to object b, and the rays it rests on."""
+    T = res.transport
+    po = patch_objects(res)
+    rows = T.F.astype(np.float64) @ (po == b).astype(float)
+    w = T.area * (po == a)
+    f = float(w @ rows / w.sum())
+    n = int((T.source_patch[:len(T.texel_pixel)] >= 0)[po[T.source_patch[:len(T.texel_pixel)]] == a].sum())
+    return f, n * res.manifest["settings"]["samples"]
+
+
+def two_parallel_squares():
+    return from_objects([quad("A", (0.5, 0.5, 0), 0.5), quad("B", (0.5, 0.5, 1.0), 0.5, normal_z=-1)],
+                        [Material("g")])
+
+
+def perpendicular_squares():
+    a = quad("A", (0.5, 0.5, 0), 0.5)
+    b = dict(name="B", positions=[[0, 0, 0], [0, 1, 0], [0, 1, 1], [0, 0, 1]],
+             triangles=[[0, 1, 2], [0, 2, 3]], material=[0, 0])
+    return from_objects([a, b], [Material("g")])
+
+
+def disk(name, r, z, up, n=96):
+    ang = np.linspace(0, 2 * np.pi, n, endpoint=False)
+    p = np.vstack([[0, 0, z], np.column_stack([r * np.cos(ang), r * np.sin(ang), np.full(n, z)])])
+    t = np.array([[0, 1 + i, 1 + (i + 1) % n] for i in range(n)])
+    if not up:
+        t = t[:, ::-1]
+    return dict(name=name, positions=p, triangles=t, material=[0] * n)
+
+
+def test_parallel_unit_squares():
+    """Two unit squares one unit apart, facing each other: F = 0.1998 (Howell C-11)."""
+    res = bake(two_parallel_squares(), texels_per_unit=32)
+    f, n = object_ff(res, 0, 1)
+    z_within(f, np.sqrt(f * (1 - f) / n), 0.19982)
+
+
+def test_perpendicular_squares_sharing_an_edge():
+    """Unit squares at a right angle sharing an edge: F = 0.20004 (Howell C-14)."""
+    res = bake(perpendicular_squares(), texels_per_unit=32)
+    f, n = object_ff(res, 0, 1)
+    z_within(f, np.sqrt(f * (1 - f) / n), 0.20004)
+
+
+def test_coaxial_disks():
+    """Coaxial parallel disks r1 = 0.5 (receiving from) r2 = 0.3 at distance h = 0.8:
+    F = (X - sqrt(X^2 - 4 (R2/R1)^2)) / 2, X = 1 + (1 + R2^2) / R1^2 (Howell C-41)."""
+    r1, r2, h = 0.5, 0.3, 0.8
+    sc = from_objects([disk("D1", r1, 0.0, True), disk("D2", r2, h, False)], [Material("g")])
+    res = bake(sc, texels_per_unit=40)
+    R1, R2 = r1 / h, r2 / h
+    X = 1 + (1 + R2 ** 2) / R1 ** 2
+    expected = 0.5 * (X - np.sqrt(X * X - 4 * (R2 / R1) ** 2))
+    f, n = object_ff(res, 0, 1)
+    # the 96-gon's area is 0.07 % short of the disk's: well inside the tolerance
+    z_within(f, np.sqrt(f * (1 - f) / n), expected)
+    f21, n21 = object_ff(res, 1, 0)
+    z_within(f21, np.sqrt(f21 * (1 - f21) / n21), expected * r1 ** 2 / r2 ** 2)
+
+
+def test_reciprocity():
+    """A_i F_ij = A_j F_ji for the two disks' objects and for single texel patches on
+    average (two independent estimates: Z on their difference)."""
+    r1, r2, h = 0.5, 0.3, 0.8
+    sc = from_objects([disk("D1", r1, 0.0, True), disk("D2", r2, h, False)], [Material("g")])
+    res = bake(sc, texels_per_unit=40)
+    po = patch_objects(res)
+    T = res.transport
+    a1, a2 = T.area[po == 0].sum(), T.area[po == 1].sum()
+    f12, n12 = object_ff(res, 0, 1)
+    f21, n21 = object_ff(res, 1, 0)
+    diff = a1 * f12 - a2 * f21
+    se = np.hypot(a1 * np.sqrt(f12 * (1 - f12) / n12), a2 * np.sqrt(f21 * (1 - f21) / n21))
+    z_within(diff, se, 0.0)
+    # patch level: the matrix A F is symmetric up to noise
+    AF = (T.F.astype(np.float64).multiply(T.area[:, None])).tocsr()
+    asym = abs(AF - AF.T).sum() / AF.sum()
+    assert asym < 2.5, asym  # single-ray entries dominate; the object-level test is the sharp one
+
+
+def test_closure_in_a_closed_box():
+    """Inside a closed box every ray lands on a patch: each row of F sums to 1."""
+    sc = from_objects([box_inside("box")], [Material("g")])
+    res = bake(sc, texels_per_unit=8, samples=32, leak_guard=False)
+    rows = np.asarray(res.transport.F.sum(axis=1)).ravel()
+    assert res.stats["radiosity"]["fallback_patches"] == 0
+    assert np.allclose(rows, 1.0, atol=1e-5), (rows.min(), rows.max())
+
+
+@pytest.mark.parametrize("solver", ["jacobi", "gauss-seidel", "progressive"])
+def test_furnace(solver):
+    """Closed box of albedo rho emitting Le everywhere: every texel = Le / (1 - rho).
+
+    The leak guard is off: at the box's corners it moves a few texel points outside (they
+    then see nothing), which is the guard's business, not the solver's."""
+    rho, Le = 0.5, 1.0
+    sc = from_objects([box_inside("box")], [Material("glow", (rho,) * 3, emission=(Le,) * 3)])
+    res = bake(sc, texels_per_unit=12, samples=16, bounces=64, tolerance=1e-8, solver=solver,
+               leak_guard=False)
+    v = np.concatenate([img.reshape(-1, 3)[tx.pixel[tx.valid]] for img, tx in zip(res.lightmaps, res.texels)])
+    T = res.transport
+    D, G = T.D[0][:, 0].astype(np.float64), T.G[0][:, 0].astype(np.float64)
+    # t = D + u, u = G + rho F u: the mean texel is ~ mean(D) + mean(G) / (1 - rho), and the
+    # per-texel estimates are independent
+    se = np.sqrt(D.var() + G.var() / (1 - rho) ** 2) / np.sqrt(len(D))
+    z_within(v[:, 0].mean(), se, Le / (1 - rho))
+    assert np.all(np.abs(v[:, 0] / (Le / (1 - rho)) - 1) < 0.2)  # 16 samples per texel
+    r = res.stats["radiosity"]["residuals"]
+    assert r[-1] < 1e-8 and len(r) == res.stats["radiosity"]["iterations"]
+
+
+def test_solvers_agree_and_jacobi_counts_bounces():
+    """On a random contraction the three solvers reach the same solution; Jacobi with a
+    bounce cap n is exactly the Neumann series d + M d + ... + M^n d."""
+    import scipy.sparse as sp
+
+    rng = np.random.default_rng(0)
+    P = 400
+    F = sp.random(P, P, density=0.05, random_state=1, format="csr")
+    F = sp.diags(1.0 / np.asarray(F.sum(1)).ravel()) @ F * 0.9
+    rho = rng.uniform(0.2, 0.8, (P, 3))
+    d = rng.uniform(0, 1, (P, 3))
+    area = rng.uniform(0.5, 1.5, P)
+    ref = np.column_stack([sp.linalg.spsolve((sp.identity(P) - F @ sp.diags(rho[:, c])).tocsc(), d[:, c])
+                           for c in range(3)])
+    for s in ("jacobi", "gauss-seidel", "progressive"):
+        t, res = solve(F, rho, d, area, solver=s, bounces=1000, tolerance=1e-10)
+        assert np.allclose(t, ref, rtol=1e-7), s
+        assert res[-1] < 1e-10
+    t, _ = solve(F, rho, d, area, solver="jacobi", bounces=2, tolerance=0)
+    m = lambda x: F @ (rho * x)  # noqa: E731
+    assert np.allclose(t, d + m(d) + m(m(d)))
+
+
+def two_lights():
+    return from_objects([quad("floor", (0, 0, 0), 1.0), quad("wall", (0, 1, 0.5), 0.5)],
+                        [Material("grey", (0.7, 0.7, 0.7))],
+                        lights=(Light("A", "POINT", (1, 1, 1), 500.0, mat4([0.3, -0.2, 1.0])),
+                                Light("B", "POINT", (1, 0.5, 0.2), 300.0, mat4([-0.4, 0.4, 0.7]))))
+
+
+def test_matrix_free_matches_the_matrix():
+    """Above the memory limit the bake re-traces the same rays each bounce: same texels,
+    a warning, no transport."""
+    sc = two_lights()
+    a = bake(sc, texels_per_unit=16, samples=16, bounces=4, tolerance=1e-12)
+    b = bake(sc, texels_per_unit=16, samples=16, bounces=4, tolerance=1e-12, memory_limit=1e3)
+    assert b.transport is None and b.stats["radiosity"]["matrix_free"]
+    assert any("matrix-free" in w for w in b.manifest["warnings"])
+    assert np.allclose(a.lightmaps[0], b.lightmaps[0], rtol=1e-4, atol=1e-6)
+
+
+def test_patches_of_texel_blocks():
+    """2 x 2 texel patches: fewer patches, the same light within noise (the first bounce keeps
+    texel resolution; only bounces beyond it come from the blocks)."""
+    sc = two_lights()
+    a = bake(sc, texels_per_unit=16, samples=32, bounces=4)
+    b = bake(sc, texels_per_unit=16, samples=32, bounces=4, patch_size=2)
+    ra, rb = a.stats["radiosity"], b.stats["radiosity"]
+    assert rb["patch_size"] == 2 and rb["texel_patches"] < 0.4 * ra["texel_patches"]
+    ma, mb = a.lightmaps[0].mean(), b.lightmaps[0].mean()
+    assert abs(mb / ma - 1) < 0.01
+
+
+def test_relight_double_and_zero(tmp_path):
+    """Doubling one emitter's strength doubles its part of every texel; strength 0 gives the
+    bake of the scene without it; the relit folder has the bake's format."""
+    sc = two_lights()
+    out = tmp_path / "bake"
+    t0 = time.perf_counter()
+    res = baker.bake(sc, out=out, method="radiosity", samples=32, bounces=4, texels_per_unit=16)
+    bake_s = time.perf_counter() - t0
+    m = json.loads((out / "manifest.json").read_text())
+    assert m["transport"] == "transport.npz" and (out / "transport.npz").is_file()
+    assert [e["name"] for e in m["emitters"]] == ["A", "B"]
+    # both doubled: every texel doubles
+    t0 = time.perf_counter()
+    relight(out, {"A": 2.0, "B": 2.0}, out=tmp_path / "x2")
+    relight_s = time.perf_counter() - t0
+    from baker.io import read_exr
+
+    base = read_exr(out / "lightmap_00.exr")
+    x2 = read_exr(tmp_path / "x2" / "lightmap_00.exr")
+    lit = base > 1e-6
+    assert np.allclose(x2[lit] / base[lit], 2.0, rtol=1e-3)
+    assert relight_s < 0.25 * bake_s  # tiny scene; the Cornell test checks the 5 %
+    # A off: the lightmap of B alone
+    relight(out, {"A": 0.0}, out=tmp_path / "b_only")
+    only_b = from_objects([quad("floor", (0, 0, 0), 1.0), quad("wall", (0, 1, 0.5), 0.5)],
+                          [Material("grey", (0.7, 0.7, 0.7))], lights=(sc.lights[1],))
+    ref = baker.bake(only_b, write=False, method="radiosity", samples=32, bounces=4, texels_per_unit=16)
+    got = read_exr(tmp_path / "b_only" / "lightmap_00.exr")
+    assert np.allclose(got, ref.lightmaps[0], rtol=1e-4, atol=1e-7)
+    m2 = json.loads((tmp_path / "b_only" / "manifest.json").read_text())
+    assert m2["relight"]["scales"] == {"A": 0.0, "B": 1.0}
+    assert (tmp_path / "b_only" / "transport.npz").is_file()
+    # in place, scale 1 again: the bake, bit for bit
+    relight(out, {"A": 1.0})
+    assert np.array_equal(read_exr(out / "lightmap_00.exr"), base)
+
+
+def test_relight_cli_and_errors(tmp_path):
+    from baker.cli import main
+
+    out = tmp_path / "b"
+    baker.bake(two_lights(), out=out, method="radiosity", samples=8, bounces=2, texels_per_unit=8)
+    assert main(["relight", str(out), "--emitter", "B=3", "--out", str(tmp_path / "c"), "--quiet"]) == 0
+    assert main(["relight", str(out), "--emitter", "nope=1", "--quiet"]) == 2
+    assert main(["relight", str(out), "--emitter", "A=-1", "--quiet"]) == 2
+    path = tmp_path / "p"
+    baker.bake(two_lights(), out=path, samples=4, bounces=1, texels_per_unit=8)
+    assert main(["relight", str(path), "--emitter", "A=2", "--quiet"]) == 2  # a path-traced bake
+
+
+def test_bad_radiosity_settings():
+    from baker.errors import SettingsError
+
+    with pytest.raises(SettingsError):
+        bake(two_lights(), solver="conjugate")
