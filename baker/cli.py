@@ -46,6 +46,10 @@ def _parser() -> argparse.ArgumentParser:
     b.add_argument("--threads", type=int, default=None, help="ray-query threads (default: all cores)")
     b.add_argument("--method", choices=("path", "radiosity"), default="path")
     b.add_argument("--keep-uvs", action="store_true", help="use the existing LightmapUV layer as is")
+    b.add_argument("--max-memory", type=float, default=None, metavar="GB",
+                   help="refuse bakes estimated to need more memory (default: 80%% of this machine's)")
+    b.add_argument("--max-seconds", type=float, default=None, metavar="S",
+                   help="refuse bakes estimated to take longer (default: no limit)")
     b.add_argument("--validate", action="store_true",
                    help="then check the bake against Cycles (baker validate OUT); exit 1 if it fails")
     b.add_argument("--quiet", action="store_true", help="no progress bar, no summary")
@@ -94,7 +98,9 @@ def _bake(args) -> int:
         result = bake(source, out=args.out, progress=progress, texels_per_unit=args.texels_per_unit,
                       max_size=args.max_size, samples=args.samples, bounces=args.bounces,
                       seed=args.seed, threads=args.threads, method=args.method, keep_uvs=args.keep_uvs,
-                      adaptive_error=args.adaptive_error, min_samples=args.min_samples)
+                      adaptive_error=args.adaptive_error, min_samples=args.min_samples,
+                      max_memory=None if args.max_memory is None else args.max_memory * 1e9,
+                      max_seconds=args.max_seconds)
     finally:
         progress.close()
     if not args.quiet:

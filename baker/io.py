@@ -41,17 +41,52 @@ def atomic_path(path: str | Path):
         raise
 
 
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def recover_interrupted(target: str | Path) -> None:
+    """Tidy up after a process that was killed while writing ``target``: put back a previous
+    output that was moved aside (``.NAME.old-PID``) if the new one never arrived, and delete
+    staging folders (``.NAME.PID.*.staging``) of processes that no longer run."""
+    target = Path(target)
+    parent = target.parent
+    if not parent.is_dir():
+        return
+    for old in parent.glob(f".{target.name}.old-*"):
+        pid = old.name.rsplit("-", 1)[-1]
+        if pid.isdigit() and _alive(int(pid)) and int(pid) != os.getpid():
+            continue
+        if not target.exists():
+            os.replace(old, target)
+        else:
+            shutil.rmtree(old, ignore_errors=True)
+    for st in parent.glob(f".{target.name}.*.staging"):
+        pid = st.name[len(target.name) + 2:].split(".", 1)[0]
+        if pid.isdigit() and not _alive(int(pid)):
+            shutil.rmtree(st, ignore_errors=True)
+
+
 @contextlib.contextmanager
 def staged_directory(target: str | Path):
     """Yield a fresh temporary folder beside ``target``; when the block succeeds it replaces
-    ``target`` whole. On any failure (or Ctrl-C) ``target`` is left exactly as it was."""
+    ``target`` whole. On any failure (or Ctrl-C) ``target`` is left exactly as it was; if the
+    process is killed, `recover_interrupted` (run here first) tidies up on the next write."""
     target = Path(target)
     if target.exists() and not target.is_dir():
         raise OutputError("the output path exists and is not a folder", subject=f'path "{target}"',
                           fix="choose another --out or remove the file", code="E-OUT-NOT-DIR")
     try:
         target.parent.mkdir(parents=True, exist_ok=True)
-        stage = Path(tempfile.mkdtemp(prefix=f".{target.name}.", suffix=".staging", dir=target.parent))
+        recover_interrupted(target)
+        stage = Path(tempfile.mkdtemp(prefix=f".{target.name}.{os.getpid()}.", suffix=".staging",
+                                      dir=target.parent))
         os.chmod(stage, 0o777 & ~_umask())
     except OSError as e:
         raise OutputError(f"cannot create the output folder ({e.strerror})", subject=f'path "{target}"',

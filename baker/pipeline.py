@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import os
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -37,6 +38,8 @@ class BakeSettings:
     bounces: int = 8
     seed: int = 0
     threads: int | None = None
+    max_memory: float | None = None  # bytes; None: 80 % of this machine's memory
+    max_seconds: float | None = None  # refuse bakes estimated to take longer (None: no limit)
     method: str = "path"
     keep_uvs: bool = False
     leak_guard: bool = True
@@ -72,6 +75,11 @@ class BakeSettings:
         if not 1 <= int(self.min_samples) <= PATH_SAMPLES_MAX:
             bad("min_samples", f"must be at least 1, got {self.min_samples}",
                 "use e.g. --min-samples 16", "E-SAMPLES")
+        for name in ("max_memory", "max_seconds"):
+            v = getattr(self, name)
+            if v is not None and not (np.isfinite(v) and v > 0):
+                bad(name, f"must be a positive number, got {v}", f"omit --{name.replace('_', '-')}",
+                    "E-SETTINGS")
         if self.threads is not None and int(self.threads) < 1:
             bad("threads", f"must be at least 1, got {self.threads}", "omit it to use all cores",
                 "E-THREADS")
@@ -185,6 +193,9 @@ def bake(source=None, *, out: str | Path | None = None, write: bool = True,
         source = bundled_scene()
     out_dir = Path(out) if out is not None else default_out_dir(source)
     if write:
+        from .io import recover_interrupted
+
+        recover_interrupted(out_dir)
         _check_out_dir(out_dir)
     user_progress = progress or (lambda stage, frac: None)
     stage_start: dict[str, float] = {}
@@ -199,6 +210,7 @@ def bake(source=None, *, out: str | Path | None = None, write: bool = True,
     atlas = build_atlas(scene, texels_per_unit=cfg.texels_per_unit, max_size=cfg.max_size,
                         padding=cfg.padding, keep_uvs=cfg.keep_uvs)
     scene = scene.with_lightmap_uvs(atlas.uvs, atlas.object_atlas)
+    estimate = preflight(scene, atlas, cfg)
     accel = Accel(scene.positions, scene.triangles, threads=cfg.threads)
     try:
         env = Environment(scene)
@@ -259,6 +271,7 @@ def bake(source=None, *, out: str | Path | None = None, write: bool = True,
         manifest = _manifest(source, scene, atlas, cfg, env, seconds, integ.rays + 0,
                              sum(int(t.valid.sum()) for t in texel_sets), warnings)
         manifest["stats"]["stage_seconds"] = stage_seconds
+        manifest["stats"]["estimate"] = estimate
         if rad is not None:
             manifest["stats"].update(rays=rad.rays, **rad.stats)
             manifest["warnings"] = manifest["warnings"] + rad.warnings
@@ -272,6 +285,48 @@ def bake(source=None, *, out: str | Path | None = None, write: bool = True,
         write_outputs(result, source)
         result.manifest["stats"]["seconds"] = round(time.perf_counter() - t0, 3)
     return result
+
+
+SECONDS_PER_RAY = 8e-7  # one core, compiled kernels and Embree together (Cornell box, measured)
+
+
+def _total_memory() -> float:
+    try:
+        return float(os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES"))
+    except (ValueError, OSError, AttributeError):
+        return 8e9
+
+
+def preflight(scene: Scene, atlas, cfg: BakeSettings) -> dict:
+    """Estimate the bake's peak memory (bytes) and time (seconds) before any ray is traced;
+    refuse (SettingsError E-MEMORY / E-TIME) above the limits, naming the setting to change.
+
+    Texels are bounded by the atlas area (covered texels are usually 50-80 % of it); per texel
+    the raster data, the film and the per-texel sample shifts; per path in flight ~1 KB."""
+    from .accel import default_threads
+    from .integrators.path import DIMS_PER_VERTEX, PATHS_PER_BATCH
+
+    texels = float(sum(w * h for w, h in atlas.sizes))
+    dims = 2 + DIMS_PER_VERTEX * (min(cfg.bounces, 16) + 1)
+    threads = cfg.threads or default_threads()
+    per_texel = 96 + 56 + 8 * dims + 24  # raster, film, sampler shift, image
+    memory = (texels * per_texel + PATHS_PER_BATCH * 1024 * (threads + 1)
+              + scene.num_triangles * 400 + 64e6)
+    depth = 1 + min(cfg.bounces, 1.75)  # vertices per path: Russian roulette keeps them few
+    rays = 0.73 * texels * cfg.samples * 2 * depth  # a shadow ray and a bounce per vertex
+    seconds = rays * SECONDS_PER_RAY / max(threads, 1)
+    limit = cfg.max_memory if cfg.max_memory is not None else 0.8 * _total_memory()
+    if memory > limit:
+        raise SettingsError(f"the bake would need about {memory / 1e9:.1f} GB of memory "
+                            f"({texels / 1e6:.1f} M texels), more than the {limit / 1e9:.1f} GB allowed",
+                            subject="texels_per_unit", code="E-MEMORY",
+                            fix="lower --texels-per-unit, or raise --max-memory")
+    if cfg.max_seconds is not None and seconds > cfg.max_seconds:
+        raise SettingsError(f"the bake would take about {seconds:.0f} s, more than the "
+                            f"{cfg.max_seconds:g} s allowed", subject="samples", code="E-TIME",
+                            fix="lower --samples or --texels-per-unit, or raise --max-seconds")
+    return {"memory_bytes": int(memory), "seconds": round(seconds, 1), "rays": int(rays),
+            "texels": int(texels)}
 
 
 def _take(tx, idx):

@@ -221,6 +221,11 @@ def validate(scene: Scene) -> Scene:
                              fix="fix the mesh (merge by distance, dissolve degenerate) or delete it",
                              code="E-DEGENERATE-MESH")
     for tex_i, tex in enumerate(scene.textures):
+        if tex_i == scene.world.texture:
+            from .envmap import check_map
+
+            check_map(tex)  # E-BAD-ENVMAP / E-NAN-ENVMAP / E-NEGATIVE-ENVMAP, subject "world"
+            continue
         if tex.ndim != 3 or tex.shape[2] != 3 or tex.shape[0] < 1 or tex.shape[1] < 1:
             raise InputError(f"image {tex_i} has shape {tex.shape}, expected (H, W, 3)",
                              subject="texture", fix="use an RGB image", code="E-BAD-IMAGE")
@@ -353,7 +358,8 @@ def from_objects(meshes: list[dict], materials: list[Material], **kw) -> Scene:
 
 def _flat_normals(p: np.ndarray, t: np.ndarray) -> np.ndarray:
     tp = p[t].astype(np.float64)
-    n = np.cross(tp[:, 1] - tp[:, 0], tp[:, 2] - tp[:, 0])
-    ln = np.linalg.norm(n, axis=1, keepdims=True)
-    n = np.where(ln > 0, n / np.where(ln > 0, ln, 1), np.array([0.0, 0.0, 1.0]))
+    with np.errstate(invalid="ignore", over="ignore"):  # NaN input is reported by validate
+        n = np.cross(tp[:, 1] - tp[:, 0], tp[:, 2] - tp[:, 0])
+        ln = np.linalg.norm(n, axis=1, keepdims=True)
+        n = np.where(ln > 0, n / np.where(ln > 0, ln, 1), np.array([0.0, 0.0, 1.0]))
     return np.repeat(n[:, None, :], 3, axis=1).astype(np.float32)

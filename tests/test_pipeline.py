@@ -172,3 +172,35 @@ def test_adaptive_sampling_spends_samples_where_noise_is(tmp_path):
     assert abs(ta.sum() - tf.sum()) < 4 * se, (ta.sum(), tf.sum(), se)
     b = baker.bake(CORNELL_OBJ, adaptive_error=0.05, min_samples=16, samples=256, threads=1, **kw)
     assert np.array_equal(a.lightmaps[0], b.lightmaps[0])
+
+
+def test_preflight_refuses_what_would_not_fit(tmp_path):
+    out = tmp_path / "o"
+    baker.bake(CORNELL_OBJ, out=out, samples=1, bounces=0)
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    with pytest.raises(SettingsError) as e:
+        baker.bake(CORNELL_OBJ, out=out, samples=1, max_memory=1e6)
+    assert e.value.code == "E-MEMORY" and "--texels-per-unit" in e.value.fix
+    with pytest.raises(SettingsError) as e:
+        baker.bake(CORNELL_OBJ, out=out, samples=100000, max_seconds=10)
+    assert e.value.code == "E-TIME" and "--samples" in e.value.fix
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before
+    stats = baker.bake(CORNELL_OBJ, write=False, samples=4, bounces=8).stats
+    assert 0.5 < stats["rays"] / stats["estimate"]["rays"] < 2  # the estimate is in the right range
+
+
+def test_killed_write_is_recovered(tmp_path):
+    """A process killed between moving the old output aside and moving the new one in leaves
+    ``.o.old-PID``; the next bake puts it back before anything else (and tidies staging)."""
+    import os
+    from baker.io import recover_interrupted
+
+    out = tmp_path / "o"
+    baker.bake(CORNELL_OBJ, out=out, samples=1, bounces=0)
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    dead = 2 ** 22 + 12345  # no such process
+    os.replace(out, tmp_path / f".o.old-{dead}")
+    (tmp_path / f".o.{dead}.abc.staging").mkdir()
+    recover_interrupted(out)
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["o"]
