@@ -103,6 +103,7 @@ class BakeResult:
     manifest: dict
     texels: list = field(default_factory=list)
     films: list = field(default_factory=list)
+    variances: list = field(default_factory=list)  # (H,W,3) float32 variance of each texel's mean
     transport: object = None  # radiosity: the Transport saved as transport.npz (relighting)
 
     @property
@@ -226,13 +227,14 @@ def bake(source=None, *, out: str | Path | None = None, write: bool = True,
             texel_sets = [leak_guard(scene, accel, tx) for tx in texel_sets]
         total = sum(int(tx.valid.sum()) for tx in texel_sets) * cfg.samples
         done = [0]
-        images, films = [], []
+        images, films, variances = [], [], []
         rad = None
         if cfg.method == "radiosity":  # every atlas at once: light bounces between them
             from .integrators.radiosity import bake_radiosity
 
             rad = bake_radiosity(scene, atlas, accel, lights, env, integ, texel_sets, cfg, say, cancel)
             images, films = rad.images, rad.films
+            variances = [None] * len(images)
         ps = PathSettings(samples=cfg.samples, bounces=cfg.bounces, seed=cfg.seed,
                           adaptive_error=cfg.adaptive_error, min_samples=cfg.min_samples)
         for i, tx in enumerate(texel_sets if rad is None else ()):
@@ -264,6 +266,9 @@ def bake(source=None, *, out: str | Path | None = None, write: bool = True,
                 img, _ = dilate(img, filled, cfg.dilate)
             images.append(img)
             films.append(film)
+            var = np.zeros((h * w, 3), np.float32)
+            var[tx.pixel[idx]] = film.variance_of_mean()
+            variances.append(var.reshape(h, w, 3))
         say("post", 1.0)
         seconds = time.perf_counter() - t0
         marks = sorted(stage_start.items(), key=lambda kv: kv[1]) + [("end", time.perf_counter())]
@@ -272,13 +277,17 @@ def bake(source=None, *, out: str | Path | None = None, write: bool = True,
                              sum(int(t.valid.sum()) for t in texel_sets), warnings)
         manifest["stats"]["stage_seconds"] = stage_seconds
         manifest["stats"]["estimate"] = estimate
+        for a, var in zip(manifest["atlases"], variances):
+            if var is not None:
+                a["variance"] = f"variance_{a['index']:02d}.exr"
         if rad is not None:
             manifest["stats"].update(rays=rad.rays, **rad.stats)
             manifest["warnings"] = manifest["warnings"] + rad.warnings
             manifest["transport"] = "transport.npz" if rad.transport is not None else None
     finally:
         accel.close()
-    result = BakeResult(out_dir if write else None, scene, atlas, images, manifest, texel_sets, films)
+    result = BakeResult(out_dir if write else None, scene, atlas, images, manifest, texel_sets, films,
+                        variances=variances)
     result.transport = rad.transport if rad is not None else None
     if write:
         say("write", 0.0)
@@ -384,6 +393,9 @@ def write_outputs(result: BakeResult, source) -> None:
         for a, img in zip(result.manifest["atlases"], result.lightmaps):
             write_exr(stage / a["file"], img)
             write_png(stage / a["preview"], preview(img))
+        for a, var in zip(result.manifest["atlases"], result.variances):
+            if "variance" in a:
+                write_exr(stage / a["variance"], var)
         save(result.scene, stage / "scene.npz")
         if result.transport is not None:
             result.transport.save(stage / result.manifest["transport"])

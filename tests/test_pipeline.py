@@ -57,6 +57,11 @@ def test_outputs_and_manifest(tmp_path):
         assert k in m["stats"]
     assert m["stats"]["rays"] > 0 and m["stats"]["texels"] == int(res.texels[0].valid.sum())
     assert m["settings"]["samples"] == 2
+    # per-texel variance of the mean, beside the lightmap (0 in gutters)
+    var = read_exr(out / a["variance"])
+    tx = res.texels[0]
+    assert var.shape == img.shape and (var >= 0).all()
+    assert np.allclose(var.reshape(-1, 3)[tx.pixel[tx.valid]], res.films[0].variance_of_mean(), rtol=1e-6)
     # the scene bundle carries the lightmap UVs
     sc = baker.scene.load(out / "scene.npz")
     assert np.array_equal(sc.lightmap_uvs, res.atlas.uvs)
