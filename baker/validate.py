@@ -124,29 +124,25 @@ def load_bake(out_dir: str | Path, *, threads: int | None = None) -> Bake:
     """Read a bake folder. Raises InputError naming the missing or bad file."""
     from .accel import Accel
     from .charts import Atlas
-    from .io import read_exr, read_json
+    from .io import read_exr
     from .raster import leak_guard, rasterize
     from .scene import load
 
+    from .manifest import load_manifest, resolve_inside
+
     out_dir = Path(out_dir)
-    if not out_dir.is_dir():
-        raise InputError("not a bake folder", subject=f'path "{out_dir}"',
-                         fix="give the folder `baker bake` wrote (it holds manifest.json)",
-                         code="E-NO-BAKE")
-    m = read_json(out_dir / "manifest.json")
-    if m.get("format") != "baker-lightmaps":
-        raise InputError("not a baker manifest", subject=f'file "{out_dir / "manifest.json"}"',
-                         fix="give the folder `baker bake` wrote", code="E-BAD-MANIFEST")
+    m = load_manifest(out_dir)  # types checked, every named file inside out_dir
     if not m.get("blend"):
         raise InputError("the bake has no lightmapped .blend (it was baked from an OBJ or a "
                          "scene bundle); Cycles needs one", subject=f'path "{out_dir}"',
                          fix="bake the .blend file", code="E-VALIDATE-NO-BLEND")
-    blend = out_dir / m["blend"]
-    for f in [blend, out_dir / m.get("scene", "scene.npz")] + [out_dir / a["file"] for a in m["atlases"]]:
+    blend = resolve_inside(out_dir, m["blend"])
+    scene_file = resolve_inside(out_dir, m.get("scene", "scene.npz"))
+    for f in [blend, scene_file] + [resolve_inside(out_dir, a["file"]) for a in m["atlases"]]:
         if not f.is_file():
             raise InputError("file missing from the bake", subject=f'file "{f}"',
                              fix="re-bake into this folder", code="E-NO-FILE")
-    scene = load(out_dir / m.get("scene", "scene.npz"))
+    scene = load(scene_file)
     if scene.lightmap_uvs is None or scene.lightmap_atlas is None:
         raise InputError("the scene bundle has no lightmap UVs", subject=f'file "{out_dir / "scene.npz"}"',
                          fix="re-bake into this folder", code="E-NO-LIGHTMAP-UV")
@@ -160,13 +156,13 @@ def load_bake(out_dir: str | Path, *, threads: int | None = None) -> Bake:
                   padding=int(m["settings"].get("padding", 2)))
     lightmaps, variances = [], []
     for a in m["atlases"]:
-        img = read_exr(out_dir / a["file"])
+        img = read_exr(resolve_inside(out_dir, a["file"]))
         if img.shape[:2] != (int(a["height"]), int(a["width"])):
             raise InputError(f"image is {img.shape[1]}x{img.shape[0]}, the manifest says "
                              f"{a['width']}x{a['height']}", subject=f'file "{out_dir / a["file"]}"',
                              fix="re-bake into this folder", code="E-BAD-EXR")
         lightmaps.append(img)
-        vf = out_dir / a.get("variance", f"variance_{int(a['index']):02d}.exr")
+        vf = resolve_inside(out_dir, a.get("variance", f"variance_{int(a['index']):02d}.exr"))
         variances.append(read_exr(vf) if vf.is_file() else None)
     if any(v is None for v in variances):
         variances = [None] * len(variances)
