@@ -436,7 +436,7 @@ def main(argv=None) -> int:
     ap.add_argument("--quick", action="store_true",
                     help="small sample counts (baker 16, Cycles 4/16, reference 2 x 32)")
     ap.add_argument("--ref-samples", type=int, default=None,
-                    help="Cycles reference spp per seed (default 256; --quick 32)")
+                    help="Cycles reference spp per seed (default 128; --quick 32)")
     ap.add_argument("--cycles-samples", default=None,
                     help="two Cycles spp, e.g. 16,64 (default: baker spp / 4 and baker spp)")
     ap.add_argument("--no-cycles", action="store_true", help="skip the Cycles comparison")
@@ -453,7 +453,7 @@ def main(argv=None) -> int:
     if args.quick and args.samples is None:
         args.samples = 16
     if args.ref_samples is None:
-        args.ref_samples = 32 if args.quick else 256
+        args.ref_samples = 32 if args.quick else 128
     if args.cycles_samples:
         args.cycles_samples = tuple(int(x) for x in args.cycles_samples.split(","))
         if len(args.cycles_samples) != 2:
