@@ -46,9 +46,10 @@ solve the whole (infinite-bounce) system to ``tolerance``. Convergence: relative
 ||d + F(rho t) - t|| / ||t|| (area-weighted L1 of luminance) after each iteration, in the
 manifest stats.
 
-Texel values: t_texel = d_texel + (t_p - d_p) of its patch, with d_p the patch's area-weighted
-d: the first bounce (shadows) keeps texel resolution, the indirect part is the patch's (for
-k = 1 that is exactly the texel's solution).
+Texel values: t_texel = d_texel + g_texel + (u_p - g_p) of its patch (the first indirect
+bounce g is gathered exactly at each ray's hit point, see `_first_pass`; bounces beyond it
+come from the patches), so direct light and the first indirect bounce keep texel resolution
+whatever the patch size.
 
 Memory: the transport's size is estimated before tracing (upper bound: one non-zero per ray,
 8 bytes each, twice while assembling, plus the per-emitter direct terms). Above
@@ -274,7 +275,7 @@ class Transport:
         # indirect light u = g + F (rho u): bounce 1 is g, each Jacobi iteration one more
         u_p, res = solve(self.F, self.albedo, g_p, self.area, solver=self.solver,
                          bounces=self.bounces - 1, tolerance=self.tolerance)
-        vals = d_src + g_src + (u_p - g_p)[self.source_patch]
+        vals = d_src + _indirect(g_src, g_p, u_p, self.source_patch, self.patch_size)
         return vals[:len(self.texel_pixel)], res
 
     def images(self, values: np.ndarray) -> list[np.ndarray]:
@@ -958,8 +959,16 @@ class RadiosityIntegrator:
             res.append(_norm(step_p, tp.area) / max(_norm(u_p, tp.area), 1e-300))
             if res[-1] < self.cfg.tolerance:
                 break
-        vals = d_src + g_src + (u_p - g_p)[tp.source_patch]
+        vals = d_src + _indirect(g_src, g_p, u_p, tp.source_patch, tp.patch_size)
         return vals[:self.num_texels], res
+
+
+def _indirect(g_src, g_p, u_p, source_patch, k):
+    """Indirect light per source: the texel's own first indirect bounce plus the rest from its
+    patch, whatever the patch size k. (Taking a k x k block's whole indirect, u_p, is k^2 times
+    less noisy but measured 6-9 % bright on the Cornell box with k = 4: the block next to the
+    light averages over the light's 1 cm gap.)"""
+    return g_src + (u_p - g_p)[source_patch]
 
 
 def _tri_areas(scene) -> np.ndarray:
