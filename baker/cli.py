@@ -46,6 +46,8 @@ def _parser() -> argparse.ArgumentParser:
     b.add_argument("--threads", type=int, default=None, help="ray-query threads (default: all cores)")
     b.add_argument("--method", choices=("path", "radiosity"), default="path")
     b.add_argument("--keep-uvs", action="store_true", help="use the existing LightmapUV layer as is")
+    b.add_argument("--clamp-world", action="store_true",
+                   help="set negative pixels of the world map to 0 (reported); many HDRIs have tiny ones")
     b.add_argument("--max-memory", type=float, default=None, metavar="GB",
                    help="refuse bakes estimated to need more memory (default: 80%% of this machine's)")
     b.add_argument("--max-seconds", type=float, default=None, metavar="S",
@@ -100,7 +102,7 @@ def _bake(args) -> int:
                       seed=args.seed, threads=args.threads, method=args.method, keep_uvs=args.keep_uvs,
                       adaptive_error=args.adaptive_error, min_samples=args.min_samples,
                       max_memory=None if args.max_memory is None else args.max_memory * 1e9,
-                      max_seconds=args.max_seconds)
+                      max_seconds=args.max_seconds, clamp_world=args.clamp_world)
     finally:
         progress.close()
     if not args.quiet:

@@ -61,9 +61,31 @@ def check_map(img: np.ndarray, what: str = "environment map") -> np.ndarray:
         raise InputError(f"{what} has {n} NaN or infinite pixel(s)", subject="world",
                          fix="fix or replace the image", code="E-NAN-ENVMAP")
     if (img < 0).any():
-        raise InputError(f"{what} has negative pixels", subject="world",
-                         fix="clamp the image to >= 0", code="E-NEGATIVE-ENVMAP")
+        n = int((img < 0).any(axis=2).sum())
+        raise InputError(f"{what} has {n} negative pixel(s) (lowest {float(img.min()):.3g})",
+                         subject="world", code="E-NEGATIVE-ENVMAP",
+                         fix="clamp them with --clamp-world (a reported repair) or fix the image")
     return img
+
+
+def clamp_negative_world(scene: Scene) -> tuple[Scene, str | None]:
+    """The opt-in repair for `check_map`'s E-NEGATIVE-ENVMAP: negative pixels of the world map
+    set to 0 (many HDRIs, 7 of Blender's 8 bundled ones, have tiny negative pixels from their
+    encoding). Returns the scene and a warning saying what was changed (None: nothing)."""
+    from dataclasses import replace
+
+    t = scene.world.texture
+    if t < 0:
+        return scene, None
+    img = np.asarray(scene.textures[t])
+    neg = img < 0
+    if not neg.any():
+        return scene, None
+    n, low = int(neg.any(axis=2).sum()), float(img.min())
+    textures = list(scene.textures)
+    textures[t] = np.maximum(img, 0).astype(img.dtype)
+    return (replace(scene, textures=tuple(textures)),
+            f"--clamp-world set {n} negative pixel(s) of the world map to 0 (lowest was {low:.3g})")
 
 
 def bilinear_subcell_means(img: np.ndarray) -> np.ndarray:

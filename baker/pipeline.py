@@ -43,6 +43,7 @@ class BakeSettings:
     method: str = "path"
     keep_uvs: bool = False
     leak_guard: bool = True
+    clamp_world: bool = False  # opt-in repair: negative world-map pixels -> 0 (reported)
     adaptive_error: float | None = None  # stop texels whose relative error is below this
     min_samples: int = 16  # samples every texel gets before adaptive sampling judges it
     dilate: int = 4  # rings of gutter texels filled after the bake
@@ -123,10 +124,13 @@ def bundled_scene() -> Path:
     return BUNDLED / "CornellBox-Original.obj"
 
 
-def load_scene(source) -> Scene:
-    """A Scene from a path (.blend, .obj, .npz bundle) or a Scene."""
+def load_scene(source, check: bool = True) -> Scene:
+    """A Scene from a path (.blend, .obj, .npz bundle) or a Scene; ``check=False`` skips
+    `scene.validate` (for opt-in repairs before it)."""
     from .scene import load, validate
 
+    if not check:
+        validate = lambda s: s  # noqa: E731
     if isinstance(source, Scene):
         return validate(source)
     path = Path(source)
@@ -206,7 +210,16 @@ def bake(source=None, *, out: str | Path | None = None, write: bool = True,
         user_progress(stage, frac)
 
     say("load", 0.0)
-    scene = load_scene(source)
+    scene = load_scene(source, check=False)
+    repairs = []
+    if cfg.clamp_world:
+        from .envmap import clamp_negative_world
+
+        scene, note = clamp_negative_world(scene)
+        repairs += [note] if note else []
+    from .scene import validate
+
+    scene = validate(scene)
     say("charts", 0.0)
     atlas = build_atlas(scene, texels_per_unit=cfg.texels_per_unit, max_size=cfg.max_size,
                         padding=cfg.padding, keep_uvs=cfg.keep_uvs)
@@ -216,7 +229,7 @@ def bake(source=None, *, out: str | Path | None = None, write: bool = True,
     try:
         env = Environment(scene)
         lights = LightSampler(scene)
-        warnings = []
+        warnings = list(repairs)
         if lights.empty and env.black:
             warnings.append("the scene has no light (no lights, emissive materials or world): "
                             "the lightmaps are black")

@@ -212,3 +212,18 @@ bpy.ops.wm.save_as_mainfile(filepath={str(tmp_path / 'evil.blend')!r})
     r = cli("bake", tmp_path / "evil.blend", "--out", tmp_path / "o", "--samples", "1", "--bounces", "0")
     assert r.returncode == 0, r.stderr
     assert not marker.exists(), "a script embedded in the .blend ran"
+
+
+def test_clamp_world_is_an_opt_in_reported_repair(tmp_path):
+    img = np.ones((4, 8, 3), np.float32)
+    img[1, 2] = [-0.002, 0.5, 0.5]
+    src = scene_with_world(tmp_path, "slightly_negative_envmap.npz", img)
+    r = cli("bake", src, "--out", tmp_path / "o", "--samples", "2", "--bounces", "0")
+    assert_one_line_error(r, "E-NEGATIVE-ENVMAP")
+    assert "--clamp-world" in r.stderr
+    r = cli("bake", src, "--out", tmp_path / "o", "--samples", "2", "--bounces", "0", "--clamp-world")
+    assert r.returncode == 0, r.stderr
+    assert "warning" in r.stderr and "1 negative pixel" in r.stderr
+    import json
+    m = json.loads((tmp_path / "o" / "manifest.json").read_text())
+    assert any("negative" in w for w in m["warnings"]) and m["settings"]["clamp_world"] is True
