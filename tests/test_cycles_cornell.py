@@ -1,10 +1,10 @@
 """baker against Cycles on the bundled Cornell box, same LightmapUV layer (slow: marked cycles).
 
 Compared texels: valid (not buried), not moved by the leak guard, centre inside a triangle and
-fully covered (what Cycles' rasteriser bakes the same way), and farther than two texel widths
-from an emitter: there the irradiance changes by orders of magnitude inside one texel and both
-estimators are heavy-tailed (a quadrature of those texels put baker within 1.5 % of it and
-Cycles at 128 spp 8 % low), which says nothing about bias.
+fully covered (what Cycles' rasteriser bakes the same way), and farther than five texel widths
+from an emitter (`_cycles_ref.compared_texels` says why: there the irradiance changes by orders
+of magnitude inside one texel; a quadrature of the texels 1-30 mm from the light put baker
+within 1.5 % of it and Cycles at 128 spp 8 % low).
 """
 
 import numpy as np
