@@ -18,7 +18,7 @@ import numpy as np
 
 from ..errors import BlenderError, InputError, SettingsError
 from .extract import (ATLAS_PROP, BAKE_PROP, DEFAULT_MATERIAL, GEOMETRY_TYPES, LIGHTMAP_UV,
-                      _rgb, base_color_image_node, image_uv_map, open_blend,
+                      _rgb, base_color_image_node, image_uv_map, open_blend, quiet_stdout,
                       render_visible_objects, surface_shader)
 
 TARGET_IMAGE = "baker_cycles_{:02d}"
@@ -103,10 +103,11 @@ def bake_diffuse(blend_path: str | Path, atlas_sizes: list[tuple[int, int]], *,
     view_layer.objects.active = baked[0]
     passes = ({"DIRECT"} if direct else set()) | ({"INDIRECT"} if indirect else set())
     try:
-        result = bpy.ops.object.bake(type="DIFFUSE", pass_filter=passes, margin=0,
-                                     use_clear=True, uv_layer=uv_layer,
-                                     target="IMAGE_TEXTURES", save_mode="INTERNAL",
-                                     use_selected_to_active=False)
+        with quiet_stdout():
+            result = bpy.ops.object.bake(type="DIFFUSE", pass_filter=passes, margin=0,
+                                         use_clear=True, uv_layer=uv_layer,
+                                         target="IMAGE_TEXTURES", save_mode="INTERNAL",
+                                         use_selected_to_active=False)
     except RuntimeError as e:
         raise BlenderError(f"Cycles refused the bake ({str(e).strip()})",
                            subject=f'file "{blend_path}"',
