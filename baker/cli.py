@@ -44,7 +44,16 @@ def _parser() -> argparse.ArgumentParser:
                    help="samples every texel gets before adaptive sampling judges it (default 16)")
     b.add_argument("--seed", type=int, default=0)
     b.add_argument("--threads", type=int, default=None, help="ray-query threads (default: all cores)")
-    b.add_argument("--method", choices=("path", "radiosity"), default="path")
+    b.add_argument("--method", choices=("path", "radiosity"), default="path",
+                   help="path tracer, or radiosity (saves its transport for `baker relight`)")
+    b.add_argument("--solver", choices=("jacobi", "gauss-seidel", "progressive"), default="jacobi",
+                   help="radiosity solver (default jacobi: one bounce per iteration)")
+    b.add_argument("--tolerance", type=float, default=1e-4,
+                   help="radiosity: relative residual at which the solver stops (default 1e-4)")
+    b.add_argument("--memory-limit", type=float, default=2.0, metavar="GB",
+                   help="radiosity: largest transport kept in memory; above it, matrix-free (default 2)")
+    b.add_argument("--patch-size", type=int, default=0,
+                   help="radiosity: texel block side of a patch (default 0: automatic)")
     b.add_argument("--keep-uvs", action="store_true", help="use the existing LightmapUV layer as is")
     b.add_argument("--clamp-world", action="store_true",
                    help="set negative pixels of the world map to 0 (reported); many HDRIs have tiny ones")
@@ -102,7 +111,9 @@ def _bake(args) -> int:
                       seed=args.seed, threads=args.threads, method=args.method, keep_uvs=args.keep_uvs,
                       adaptive_error=args.adaptive_error, min_samples=args.min_samples,
                       max_memory=None if args.max_memory is None else args.max_memory * 1e9,
-                      max_seconds=args.max_seconds, clamp_world=args.clamp_world)
+                      max_seconds=args.max_seconds, clamp_world=args.clamp_world,
+                      solver=args.solver, tolerance=args.tolerance,
+                      memory_limit=args.memory_limit * 1e9, patch_size=args.patch_size)
     finally:
         progress.close()
     if not args.quiet:
