@@ -3,16 +3,17 @@
 Two stages, so that the slow one is parallel, isolated and cached:
 
 1. **Unwrap** (`unwrap_object`): xatlas segments one object into charts and parametrises
-   them. Each object runs alone (small ones in-process, large ones in worker processes
-   started with the ``forkserver``/``spawn`` context, so a freeze or crash inside xatlas
-   becomes a `ChartError` instead of a hung bake). Each chart is rescaled so its UV area
-   equals its world area (UV unit = metre), and the result is cached on disk under a sha256
-   of the object's geometry, the chart options and the xatlas version.
+   them. Each object runs alone in a worker process (``forkserver``/``spawn`` context, started
+   without re-running the caller's script), so a freeze or crash inside xatlas becomes a
+   `ChartError` naming the object instead of a hung or dead bake. Each chart is rescaled so
+   its UV area equals its world area (UV unit = metre), and the result is cached on disk under
+   a sha256 of the object's geometry, the chart options and the xatlas version.
 2. **Pack**: the cached charts of every baked object are added to one ``xatlas.Atlas`` with
    ``add_uv_mesh`` (charts are kept as they are; xatlas scales metres to texels by
    ``texels_per_unit``) and packed with padding, bilinear-safe borders and block alignment.
    When the packed atlas would exceed ``max_size``, it is packed again at ``resolution =
    max_size`` and xatlas spreads the charts over several atlases, each cropped to what it uses.
+   Packing runs in a worker process too. ``workers=0`` runs everything in-process.
 
 What xatlas 0.0.11's Python binding does (checked, see tests/test_charts.py):
 
@@ -36,10 +37,13 @@ Texel convention of `Atlas.uvs`: v = 0 is the bottom of the image (Blender); tex
 from __future__ import annotations
 
 import hashlib
+import contextlib
 import json
 import multiprocessing
 import os
+import sys
 import time
+import types
 from concurrent.futures import FIRST_EXCEPTION, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
@@ -51,7 +55,7 @@ import xatlas
 from .errors import ChartError, InputError, SettingsError
 
 FORMAT = 2  # bump when the cached chart format or the unwrap policy changes
-INPROCESS_MAX_TRIANGLES = 2000  # smaller objects are unwrapped in-process (a spawn costs ~0.3 s)
+INPROCESS_MAX_TRIANGLES = 0  # objects up to this size unwrap in-process (0: every one in a worker)
 MAX_TEXELS = 2 ** 28
 MAX_ATLASES = 64
 UNWRAP_RESOLUTION = 2048  # per-object unwrap packs at ~this size so chart snapping is negligible
@@ -270,6 +274,23 @@ def _store_cached(path: Path | None, res: dict) -> None:
         pass  # a read-only cache is not an error
 
 
+@contextlib.contextmanager
+def _no_main_reimport():
+    """Start worker processes without re-running the caller's main script in them.
+
+    forkserver / spawn children import ``__main__`` again from its file, so a script that
+    calls `build_atlas` without an ``if __name__ == "__main__"`` guard would bake again in every
+    worker (or fail, for code read from stdin). While the workers start, ``__main__`` is a
+    bare module: the children only need baker's own importable functions."""
+    main = sys.modules.get("__main__")
+    sys.modules["__main__"] = types.ModuleType("__mp_main__")
+    try:
+        yield
+    finally:
+        if main is not None:
+            sys.modules["__main__"] = main
+
+
 def _mp_context():
     methods = multiprocessing.get_all_start_methods()
     return multiprocessing.get_context("forkserver" if "forkserver" in methods else "spawn")
@@ -287,14 +308,17 @@ def _kill_pool(ex: ProcessPoolExecutor) -> None:
         pr.join(timeout=2.0)
 
 
-def _run_workers(jobs: dict, names: dict, workers: int, timeout: float) -> dict:
-    """jobs: {object index: (positions, triangles, options)} -> {object index: result}."""
+def _run_workers(jobs: dict, names: dict, workers: int, timeout: float, target=None) -> dict:
+    """jobs: {object index: (positions, triangles, options)} -> {object index: result}
+    (``target``: the function run in the workers, default `_worker_target`)."""
+    target = target or _worker_target
     results: dict = {}
     if not jobs:
         return results
     deadline = time.monotonic() + timeout
     ex = ProcessPoolExecutor(max_workers=max(1, min(workers, len(jobs))), mp_context=_mp_context())
-    futs = {ex.submit(_worker_target, *args): i for i, args in jobs.items()}
+    with _no_main_reimport():  # the pool starts its processes on the first submit
+        futs = {ex.submit(target, *args): i for i, args in jobs.items()}
     crashed: list[int] = []
     try:
         pending = set(futs)
@@ -327,7 +351,7 @@ def _run_workers(jobs: dict, names: dict, workers: int, timeout: float) -> dict:
                 bad = True
             else:
                 try:
-                    results.update(_run_workers({i: jobs[i]}, names, 1, left))
+                    results.update(_run_workers({i: jobs[i]}, names, 1, left, target))
                     bad = False
                 except ChartError as e:
                     if e.code == "E-XATLAS-TIMEOUT":
@@ -385,6 +409,37 @@ def _unwrap_all(scene, objs: list[int], cache_dir, workers, timeout, progress) -
 
 
 # ----------------------------------------------------------------------------- pack stage
+
+class _Packed:
+    """What `build_atlas` reads of a packed ``xatlas.Atlas``, as plain arrays (picklable, so
+    packing can run in a worker process)."""
+
+    def __init__(self, a, n_meshes: int):
+        self.width, self.height = int(a.width), int(a.height)
+        self.atlas_count, self.chart_count = int(a.atlas_count), int(a.chart_count)
+        self.meshes = [tuple(np.asarray(x) for x in a.get_mesh(k)) for k in range(n_meshes)]
+        self.assignments = [tuple(np.asarray(x) for x in a.get_mesh_vertex_assignment(k))
+                            for k in range(n_meshes)]
+
+    def get_mesh(self, k):
+        return self.meshes[k]
+
+    def get_mesh_vertex_assignment(self, k):
+        return self.assignments[k]
+
+
+def _pack_target(uv_meshes, tpu, padding, resolution) -> _Packed:
+    return _Packed(_pack(uv_meshes, tpu, padding, resolution), len(uv_meshes))
+
+
+def _pack_isolated(uv_meshes, tpu, padding, resolution, workers, timeout) -> _Packed:
+    """Pack in a worker process (time limit, crash -> ChartError) unless workers == 0."""
+    if workers == 0:
+        return _pack_target(uv_meshes, tpu, padding, resolution)
+    res = _run_workers({-1: (uv_meshes, tpu, padding, resolution)}, {-1: "all objects (packing)"},
+                       1, timeout, _pack_target)
+    return res[-1]
+
 
 def _pack(uv_meshes: list[tuple[np.ndarray, np.ndarray]], tpu: float, padding: int,
           resolution: int):
@@ -472,9 +527,9 @@ def build_atlas(scene, *, texels_per_unit: float | None = None, max_size: int = 
         raise InputError("every baked face has zero area", subject="scene",
                          fix="fix the meshes or disable baking on them", code="E-DEGENERATE-MESH")
     uvm = [(uv, idx) for _, uv, idx in meshes]
-    a = _pack(uvm, tpu, padding, 0)
+    a = _pack_isolated(uvm, tpu, padding, 0, workers, timeout)
     if max(a.width, a.height) > max_size:
-        a = _pack(uvm, tpu, padding, max_size)
+        a = _pack_isolated(uvm, tpu, padding, max_size, workers, timeout)
     if a.atlas_count > MAX_ATLASES:
         raise SettingsError(f"the charts need {a.atlas_count} atlases of {max_size}^2",
                             subject="texels_per_unit", code="E-ATLAS-TOO-BIG",

@@ -97,3 +97,7 @@ def hang(positions, triangles, options):
 
 def crash(positions, triangles, options):
     os._exit(3)
+
+
+def crash_packing(uv_meshes, tpu, padding, resolution):
+    os._exit(3)

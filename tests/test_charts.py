@@ -145,12 +145,12 @@ def test_unbaked_objects_get_no_uvs():
 
 def test_cache_hit_does_not_unwrap(tmp_path):
     scene = obj_scene(CORNELL)
-    n0 = charts.UNWRAP_CALLS
-    a1 = build_atlas(scene, cache_dir=tmp_path)
+    n0 = charts.UNWRAP_CALLS  # counts in-process unwraps: workers=0
+    a1 = build_atlas(scene, cache_dir=tmp_path, workers=0)
     assert charts.UNWRAP_CALLS - n0 == len(scene.objects)
     assert len(list(tmp_path.rglob("*.npz"))) == len(scene.objects)
     n1 = charts.UNWRAP_CALLS
-    a2 = build_atlas(scene, cache_dir=tmp_path)
+    a2 = build_atlas(scene, cache_dir=tmp_path, workers=0)
     assert charts.UNWRAP_CALLS == n1
     assert np.array_equal(a1.uvs, a2.uvs) and a1.sizes == a2.sizes
 
@@ -255,3 +255,34 @@ def test_keep_uvs():
 
 def test_xatlas_version_pinned():
     assert xatlas.__version__ == "0.0.11"
+
+
+def test_packing_crash_becomes_a_chart_error(monkeypatch):
+    monkeypatch.setattr(charts, "_pack_target", _meshes.crash_packing)
+    with pytest.raises(ChartError) as e:
+        build_atlas(obj_scene(CORNELL), cache_dir=None)
+    assert e.value.code == "E-XATLAS-CRASH" and "packing" in e.value.subject
+
+
+def test_scripts_without_a_main_guard_run_once(tmp_path):
+    """Workers must not re-run the caller's script (forkserver/spawn import __main__ again)."""
+    import subprocess
+    import sys
+
+    counter = tmp_path / "runs.txt"
+    script = tmp_path / "no_guard.py"
+    script.write_text(
+        "import sys\n"
+        f"sys.path.insert(0, {str(Path(__file__).parent)!r})\n"
+        f"open({str(counter)!r}, 'a').write('x')\n"
+        "from baker.charts import build_atlas\n"
+        "from _meshes import obj_scene, CORNELL\n"
+        "a = build_atlas(obj_scene(CORNELL), cache_dir=None)\n"
+        "print(a.count)\n")
+    for how in (["python", str(script)], ["python", "-"]):
+        args = [sys.executable] + how[1:]
+        r = subprocess.run(args, input=script.read_text() if how[1] == "-" else None,
+                           capture_output=True, text=True, timeout=300)
+        assert r.returncode == 0, r.stderr
+        assert r.stdout.strip() == "1"
+    assert counter.read_text() == "xx"
