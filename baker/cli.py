@@ -57,6 +57,8 @@ def _parser() -> argparse.ArgumentParser:
     b.add_argument("--keep-uvs", action="store_true", help="use the existing LightmapUV layer as is")
     b.add_argument("--clamp-world", action="store_true",
                    help="set negative pixels of the world map to 0 (reported); many HDRIs have tiny ones")
+    b.add_argument("--allow-external-files", action="store_true",
+                   help="let the .blend read images from outside its folder (only for files you trust)")
     b.add_argument("--max-memory", type=float, default=None, metavar="GB",
                    help="refuse bakes estimated to need more memory (default: 80%% of this machine's)")
     b.add_argument("--max-seconds", type=float, default=None, metavar="S",
@@ -112,6 +114,7 @@ def _bake(args) -> int:
                       adaptive_error=args.adaptive_error, min_samples=args.min_samples,
                       max_memory=None if args.max_memory is None else args.max_memory * 1e9,
                       max_seconds=args.max_seconds, clamp_world=args.clamp_world,
+                      allow_external_files=args.allow_external_files,
                       solver=args.solver, tolerance=args.tolerance,
                       memory_limit=args.memory_limit * 1e9, patch_size=args.patch_size)
     finally:

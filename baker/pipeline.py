@@ -44,6 +44,7 @@ class BakeSettings:
     keep_uvs: bool = False
     leak_guard: bool = True
     clamp_world: bool = False  # opt-in repair: negative world-map pixels -> 0 (reported)
+    allow_external_files: bool = False  # let a .blend read images from outside its folder
     adaptive_error: float | None = None  # stop texels whose relative error is below this
     min_samples: int = 16  # samples every texel gets before adaptive sampling judges it
     dilate: int = 4  # rings of gutter texels filled after the bake
@@ -124,9 +125,10 @@ def bundled_scene() -> Path:
     return BUNDLED / "CornellBox-Original.obj"
 
 
-def load_scene(source, check: bool = True) -> Scene:
+def load_scene(source, check: bool = True, allow_external_files: bool = False) -> Scene:
     """A Scene from a path (.blend, .obj, .npz bundle) or a Scene; ``check=False`` skips
-    `scene.validate` (for opt-in repairs before it)."""
+    `scene.validate` (for opt-in repairs before it); ``allow_external_files`` lets a .blend
+    read images from outside its folder."""
     from .scene import load, validate
 
     if not check:
@@ -150,7 +152,7 @@ def load_scene(source, check: bool = True) -> Scene:
     if suffix == ".blend":
         from .blender.extract import load_blend
 
-        return validate(load_blend(path))
+        return validate(load_blend(path, allow_external_files=allow_external_files))
     raise InputError(f"unsupported file type {suffix or '(none)'}", subject=f'file "{path}"',
                      fix="give a .blend, .obj or .npz scene", code="E-FILE-TYPE")
 
@@ -210,7 +212,7 @@ def bake(source=None, *, out: str | Path | None = None, write: bool = True,
         user_progress(stage, frac)
 
     say("load", 0.0)
-    scene = load_scene(source, check=False)
+    scene = load_scene(source, check=False, allow_external_files=cfg.allow_external_files)
     repairs = []
     if cfg.clamp_world:
         from .envmap import clamp_negative_world

@@ -227,3 +227,40 @@ def test_clamp_world_is_an_opt_in_reported_repair(tmp_path):
     import json
     m = json.loads((tmp_path / "o" / "manifest.json").read_text())
     assert any("negative" in w for w in m["warnings"]) and m["settings"]["clamp_world"] is True
+
+
+@pytest.mark.blender
+def test_blend_images_outside_their_folder_are_refused(tmp_path):
+    """An untrusted .blend may not make baker read files from elsewhere on disk; packed images
+    and images beside the file are fine; --allow-external-files opts out."""
+    pytest.importorskip("bpy")
+    outside = tmp_path / "elsewhere"
+    outside.mkdir()
+    inside = tmp_path / "project"
+    inside.mkdir()
+    maker = f"""
+import bpy, numpy as np
+bpy.ops.wm.read_factory_settings(use_empty=True)
+img = bpy.data.images.new('secret', 4, 4)
+img.pixels.foreach_set(np.ones(64, np.float32))
+img.filepath_raw = {str(outside / 'secret.png')!r}
+img.file_format = 'PNG'
+img.save()
+bpy.ops.mesh.primitive_plane_add()
+ob = bpy.context.object
+ob.data.uv_layers.new(name='UVMap')
+m = bpy.data.materials.new('m'); m.use_nodes = True
+t = m.node_tree.nodes.new('ShaderNodeTexImage'); t.image = img
+m.node_tree.links.new(t.outputs['Color'], m.node_tree.nodes['Principled BSDF'].inputs['Base Color'])
+ob.data.materials.append(m)
+bpy.ops.object.light_add(type='POINT', location=(0, 0, 1))
+bpy.ops.wm.save_as_mainfile(filepath={str(inside / 'scene.blend')!r}, relative_remap=True)
+"""
+    r = subprocess.run([sys.executable, "-c", maker], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    r = cli("bake", inside / "scene.blend", "--out", tmp_path / "o", "--samples", "1", "--bounces", "0")
+    assert_one_line_error(r, "E-UNSAFE-PATH")
+    assert 'image "secret"' in r.stderr and "--allow-external-files" in r.stderr
+    r = cli("bake", inside / "scene.blend", "--out", tmp_path / "o", "--samples", "1", "--bounces", "0",
+            "--allow-external-files", "--quiet")
+    assert r.returncode == 0, r.stderr

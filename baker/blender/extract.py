@@ -135,16 +135,39 @@ def open_blend(path: str | Path):
     return bpy
 
 
-def load_blend(path: str | Path) -> Scene:
+def load_blend(path: str | Path, allow_external_files: bool = False) -> Scene:
     """Open a .blend and extract its active scene (see `scene_from_current`).
 
-    Raises InputError E-NO-FILE / E-NOT-BLEND / E-BAD-IMAGE, BlenderError E-NO-BPY.
+    The file is untrusted: its scripts never run, and an image it reads from disk must lie in
+    the .blend's folder or below it, or among Blender's own data files (packed images always
+    work), unless
+    ``allow_external_files`` -- a path like ``//../../secret.exr`` or ``/etc/...`` is refused.
+
+    Raises InputError E-NO-FILE / E-NOT-BLEND / E-BAD-IMAGE / E-UNSAFE-PATH, BlenderError E-NO-BPY.
     """
-    open_blend(path)
-    return replace(scene_from_current(), source=str(path))
+    bpy = open_blend(path)
+    root = None if allow_external_files else Path(path).resolve().parent
+    return replace(scene_from_current(image_root=root), source=str(path))
 
 
-def scene_from_current(bpy_scene=None) -> Scene:
+def check_image_path(bpy, image, root: Path | None) -> None:
+    """InputError E-UNSAFE-PATH when ``image`` would be read from a file outside ``root``."""
+    if root is None or image.packed_file is not None or image.source not in ("FILE", "SEQUENCE", "TILED"):
+        return
+    raw = image.filepath_raw or image.filepath
+    resolved = Path(bpy.path.abspath(raw, library=image.library)).resolve()
+    allowed = [root.resolve()]
+    datafiles = bpy.utils.system_resource("DATAFILES")  # Blender's own HDRIs, matcaps, ...
+    if datafiles:
+        allowed.append(Path(datafiles).resolve())
+    if not any(resolved.is_relative_to(a) for a in allowed):
+        raise InputError(f"the image is read from {raw!r}, outside the .blend's folder",
+                         subject=f'image "{image.name}"', code="E-UNSAFE-PATH",
+                         fix="pack it into the .blend (File > External Data > Pack Resources), "
+                             "move it beside the file, or pass --allow-external-files if you trust it")
+
+
+def scene_from_current(bpy_scene=None, image_root: Path | None = None) -> Scene:
     """Extract ``bpy_scene`` (default: the context scene) of the file open in bpy.
 
     Meshes: every render-visible object of a geometry type (mesh, curve, surface, text,
@@ -156,7 +179,7 @@ def scene_from_current(bpy_scene=None) -> Scene:
         bpy_scene = bpy.context.scene
     view_layer = bpy_scene.view_layers[0] if bpy.context.scene != bpy_scene else bpy.context.view_layer
     visible = render_visible_objects(bpy_scene, view_layer)
-    reader = _Reader(bpy)
+    reader = _Reader(bpy, image_root)
     meshes = []
     with render_evaluation(bpy, visible) as dg:
         for ob in visible:
@@ -428,8 +451,9 @@ def image_pixels(image) -> np.ndarray:
 class _Reader:
     """Collects materials and textures over a scene, deduplicated by name."""
 
-    def __init__(self, bpy):
+    def __init__(self, bpy, image_root: Path | None = None):
         self.bpy = bpy
+        self.image_root = image_root  # images must come from inside it (None: anywhere)
         self.materials: list[Material] = []
         self.textures: list[np.ndarray] = []
         self._mat_index: dict[str, tuple[int, str | None]] = {}
@@ -437,6 +461,7 @@ class _Reader:
 
     def texture(self, image) -> int:
         if image.name not in self._tex_index:
+            check_image_path(self.bpy, image, self.image_root)
             self._tex_index[image.name] = len(self.textures)
             self.textures.append(image_pixels(image))
         return self._tex_index[image.name]
