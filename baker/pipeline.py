@@ -188,7 +188,7 @@ def bake(source=None, *, out: str | Path | None = None, write: bool = True,
     from .integrators.path import FastPathIntegrator, PathSettings, SurfacePoints
     from .lights import LightSampler
     from .post import dilate
-    from .raster import leak_guard, rasterize, sample_points
+    from .raster import leak_guard, rasterize
 
     t0 = time.perf_counter()
     unknown = set(settings) - {f.name for f in dataclasses.fields(BakeSettings)}
@@ -252,19 +252,28 @@ def bake(source=None, *, out: str | Path | None = None, write: bool = True,
             variances = [None] * len(images)
         ps = PathSettings(samples=cfg.samples, bounces=cfg.bounces, seed=cfg.seed,
                           adaptive_error=cfg.adaptive_error, min_samples=cfg.min_samples)
+        from .integrators.kernels import jitter_points
+
+        corner_pos = np.ascontiguousarray(scene.positions[scene.triangles], np.float64)
+        corner_nrm = np.ascontiguousarray(scene.corner_normals, np.float64)
+        geo_nrm = np.ascontiguousarray(accel.geo_normals, np.float64)
         for i, tx in enumerate(texel_sets if rad is None else ()):
             idx = np.flatnonzero(tx.valid)
             keys = (np.int64(i) << np.int64(32)) + tx.pixel[idx].astype(np.int64)
 
-            def points(t, jitter, tx=tx, idx=idx):
+            corners = _texel_corners(atlas, i)  # the triangles in this atlas's image coordinates
+            tx_x, tx_y, tx_tri = tx.x[idx], tx.y[idx], tx.triangle[idx].astype(np.int64)
+
+            def points(t, jitter, tx=tx, idx=idx, corners=corners, tx_x=tx_x, tx_y=tx_y, tx_tri=tx_tri):
                 rows = idx[t]
-                pos, nrm, _ = sample_points(scene, atlas, _take(tx, rows), jitter)
-                pos = np.asarray(pos, np.float64)
+                pos, nrm = np.empty((len(t), 3)), np.empty((len(t), 3))
+                jitter_points(tx_x[t], tx_y[t], tx_tri[t], np.ascontiguousarray(jitter, np.float64),
+                              corners, corner_pos, corner_nrm, geo_nrm, pos, nrm)
                 moved = tx.moved[rows]
                 if moved.any():  # the leak guard's point: jittering would put it back inside
                     pos[moved] = tx.position[rows[moved]]
                 ng = tx.geo_normal[rows].astype(np.float64)
-                return SurfacePoints(pos, np.asarray(nrm, np.float64), ng)
+                return SurfacePoints(pos, nrm, ng)
 
             def tick(n):
                 done[0] += n
@@ -351,6 +360,14 @@ def preflight(scene: Scene, atlas, cfg: BakeSettings) -> dict:
                             fix="lower --samples or --texels-per-unit, or raise --max-seconds")
     return {"memory_bytes": int(memory), "seconds": round(seconds, 1), "rays": int(rays),
             "texels": int(texels)}
+
+
+def _texel_corners(atlas, index: int) -> np.ndarray:
+    """(T,3,2) float64 image coordinates (x right, y down, row 0 at the top) of every
+    triangle's corners in atlas ``index`` (the convention of raster.sample_points)."""
+    from .raster import _texel_coords
+
+    return np.ascontiguousarray(_texel_coords(atlas, index, np.arange(len(atlas.uvs))))
 
 
 def _take(tx, idx):

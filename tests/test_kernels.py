@@ -112,3 +112,23 @@ def test_environment_matches_reference():
         assert np.isclose(K._env_pdf(tb.env_mode, tb.env_func, tb.env_to_map, dx, dy, dz), pdf_ref[i], rtol=1e-6)
         K._env_eval(tb.env_mode, tb.env_color, tb.env_img, tb.env_to_map, dx, dy, dz, le)
         assert np.allclose(le, env.eval(d_ref[i:i + 1])[0], rtol=1e-9)
+
+
+def test_jittered_texel_points_match_raster():
+    from baker.integrators.kernels import jitter_points
+    from baker.pipeline import _texel_corners
+
+    sc = cornell_with_everything()
+    atlas = build_atlas(sc)
+    tx = rasterize(sc, atlas, 0)
+    rng = np.random.default_rng(2)
+    idx = rng.integers(0, len(tx), 20000)
+    jit = rng.random((len(idx), 2))
+    jit[:50] = [0.0, 0.0]  # texel corners: often outside the triangle (border texels)
+    ref_p, ref_n, _ = sample_points(sc, atlas, _take(tx, idx), jit)
+    acc = Accel(sc.positions, sc.triangles)
+    pos, nrm = np.empty((len(idx), 3)), np.empty((len(idx), 3))
+    jitter_points(tx.x[idx], tx.y[idx], tx.triangle[idx].astype(np.int64), jit, _texel_corners(atlas, 0),
+                  sc.positions[sc.triangles].astype(np.float64), sc.corner_normals.astype(np.float64),
+                  acc.geo_normals.astype(np.float64), pos, nrm)
+    assert np.allclose(pos, ref_p, atol=1e-5) and np.allclose(nrm, ref_n, atol=1e-5)

@@ -703,3 +703,54 @@ def bounce_resolve(alive, u, org, dirs, pdf_bsdf, above, tri, t, hu, hv, radianc
         P_new[i, 0], P_new[i, 1], P_new[i, 2] = hx, hy, hz
         Ns_new[i, 0], Ns_new[i, 1], Ns_new[i, 2] = sx_, sy_, sz_
         Ng_new[i, 0], Ng_new[i, 1], Ng_new[i, 2] = gx, gy, gz
+
+
+# ----------------------------------------------------------------------------- texel points
+
+
+@njit(**JIT)
+def jitter_points(x, y, tri, jit, q, P, N, G, pos, nrm):
+    """Points inside texels (x[i] + jit[i,0], y[i] + jit[i,1]) in image coordinates, mapped into
+    triangle tri[i] (nearest point in UV space when outside), as raster.sample_points does.
+
+    q (T,3,2) image coordinates of triangle corners in this atlas; P (T,3,3) corner positions;
+    N (T,3,3) corner normals; G (T,3) geometric normals (used where the normal vanishes).
+    Writes pos (M,3) and nrm (M,3), float64."""
+    m = x.shape[0]
+    for i in range(m):
+        t = tri[i]
+        px = x[i] + jit[i, 0]
+        py = y[i] + jit[i, 1]
+        b = np.empty(3)
+        ax, ay = q[t, 0, 0], q[t, 0, 1]
+        bx, by = q[t, 1, 0], q[t, 1, 1]
+        cx, cy = q[t, 2, 0], q[t, 2, 1]
+        area2 = (bx - ax) * (cy - ay) - (by - ay) * (cx - ax)
+        inside = False
+        if area2 != 0.0:
+            b[0] = ((cx - bx) * (py - by) - (cy - by) * (px - bx)) / area2
+            b[1] = ((ax - cx) * (py - cy) - (ay - cy) * (px - cx)) / area2
+            b[2] = ((bx - ax) * (py - ay) - (by - ay) * (px - ax)) / area2
+            inside = b[0] >= 0.0 and b[1] >= 0.0 and b[2] >= 0.0
+        if not inside:  # nearest point of the triangle: on one of its edges
+            best = math.inf
+            for e in range(3):
+                s0, s1 = q[t, e, 0], q[t, e, 1]
+                f = (e + 1) % 3
+                d0, d1 = q[t, f, 0] - s0, q[t, f, 1] - s1
+                L = d0 * d0 + d1 * d1
+                u = ((px - s0) * d0 + (py - s1) * d1) / L if L > 0.0 else 0.0
+                u = min(max(u, 0.0), 1.0)
+                ex, ey = s0 + u * d0 - px, s1 + u * d1 - py
+                dist = ex * ex + ey * ey
+                if dist < best:
+                    best = dist
+                    b[0] = b[1] = b[2] = 0.0
+                    b[e] = 1.0 - u
+                    b[f] += u
+        for c in range(3):
+            pos[i, c] = b[0] * P[t, 0, c] + b[1] * P[t, 1, c] + b[2] * P[t, 2, c]
+            nrm[i, c] = b[0] * N[t, 0, c] + b[1] * N[t, 1, c] + b[2] * N[t, 2, c]
+        ln = math.sqrt(nrm[i, 0] ** 2 + nrm[i, 1] ** 2 + nrm[i, 2] ** 2)
+        for c in range(3):
+            nrm[i, c] = nrm[i, c] / ln if ln > 1e-12 else G[t, c]
