@@ -279,6 +279,7 @@ def bake(source=None, *, out: str | Path | None = None, write: bool = True,
                 done[0] += n
                 say("bake", done[0] / max(total, 1))
 
+            say("bake", done[0] / max(total, 1))
             film = integ.render(len(idx), keys, points, ps, progress=tick, cancel=cancel)
             w, h = tx.width, tx.height
             img = np.zeros((h * w, 3), np.float32)
