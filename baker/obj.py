@@ -27,6 +27,15 @@ def _floats(parts: list[str], n: int, where: str) -> list[float]:
     return vals
 
 
+def _statements(text: str, path: Path):
+    """(keyword, arguments, 'file "name" line N') for every non-empty, non-comment line."""
+    for lineno, raw in enumerate(text.splitlines(), 1):
+        line = raw.split("#", 1)[0].strip()
+        if line:
+            key, *rest = line.split()
+            yield key, rest, f'file "{path.name}" line {lineno}'
+
+
 def read_mtl(path: Path) -> dict[str, dict]:
     """{material name: {"Kd": (3,), "Ke": (3,), "map_Kd": Path | None}}"""
     mats: dict[str, dict] = {}
@@ -36,12 +45,7 @@ def read_mtl(path: Path) -> dict[str, dict]:
     except OSError as e:
         raise InputError(f"cannot read ({e.strerror})", subject=f'file "{path}"',
                          code="E-NO-FILE") from None
-    for lineno, raw in enumerate(text.splitlines(), 1):
-        line = raw.split("#", 1)[0].strip()
-        if not line:
-            continue
-        key, *rest = line.split()
-        where = f'file "{path.name}" line {lineno}'
+    for key, rest, where in _statements(text, path):
         if key == "newmtl":
             cur = mats.setdefault(" ".join(rest) or f"material{len(mats)}",
                                   {"Kd": (0.8, 0.8, 0.8), "Ke": (0.0, 0.0, 0.0), "map_Kd": None})
@@ -100,12 +104,7 @@ def load_obj(path: str | Path) -> Scene:
             order.append(key)
         return groups[key]
 
-    for lineno, raw in enumerate(text.splitlines(), 1):
-        line = raw.split("#", 1)[0].strip()
-        if not line:
-            continue
-        key, *rest = line.split()
-        where = f'file "{path.name}" line {lineno}'
+    for key, rest, where in _statements(text, path):
         if key == "v":
             v.append(_floats(rest, 3, where))
         elif key == "vt":

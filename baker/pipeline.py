@@ -8,7 +8,6 @@ previous output exactly as it was.
 from __future__ import annotations
 
 import dataclasses
-import json
 import os
 import time
 from dataclasses import dataclass, field
@@ -18,7 +17,7 @@ from typing import Callable
 import numpy as np
 
 from . import __version__
-from .errors import BakeError, InputError, SettingsError
+from .errors import InputError, SettingsError
 from .scene import Scene
 
 QUANTITY = "incident diffuse lighting E/pi, linear Rec.709 (outgoing radiance = albedo x texel)"
@@ -129,10 +128,9 @@ def load_scene(source, check: bool = True, allow_external_files: bool = False) -
     """A Scene from a path (.blend, .obj, .npz bundle) or a Scene; ``check=False`` skips
     `scene.validate` (for opt-in repairs before it); ``allow_external_files`` lets a .blend
     read images from outside its folder."""
-    from .scene import load, validate
+    from .scene import load, validate as _validate
 
-    if not check:
-        validate = lambda s: s  # noqa: E731
+    validate = _validate if check else (lambda s: s)
     if isinstance(source, Scene):
         return validate(source)
     path = Path(source)

@@ -61,7 +61,6 @@ import hashlib
 import html
 import json
 import math
-import shutil
 import sys
 import time
 from dataclasses import asdict, dataclass, field
@@ -70,7 +69,7 @@ from typing import Callable
 
 import numpy as np
 
-from .errors import BakeError, InputError
+from .errors import InputError
 
 LUMA = np.array([0.2126, 0.7152, 0.0722])
 SEEDS = 4

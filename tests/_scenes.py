@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from baker.scene import Light, Material, from_objects
+from baker.scene import Material, from_objects
 
 
 def mat4(pos, rot=None):

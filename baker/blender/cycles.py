@@ -185,14 +185,7 @@ def _reduced_material(bpy, mat):
     diffuse.inputs["Color"].default_value = (*base, 1.0)
     diffuse.inputs["Roughness"].default_value = 0.0
     if img_node is not None and img_node.image is not None:
-        tex = nt.nodes.new("ShaderNodeTexImage")
-        tex.image = img_node.image
-        tex.interpolation = img_node.interpolation
-        tex.extension = img_node.extension
-        tex.projection = img_node.projection
-        uv = nt.nodes.new("ShaderNodeUVMap")
-        uv.uv_map = image_uv_map(img_node) or ""
-        nt.links.new(uv.outputs["UV"], tex.inputs["Vector"])
+        tex = copy_texture_node(nt, img_node)
         nt.links.new(tex.outputs["Color"], diffuse.inputs["Color"])
     shader_out = diffuse.outputs["BSDF"]
     if max(emission) > 0:
@@ -205,6 +198,20 @@ def _reduced_material(bpy, mat):
         shader_out = add.outputs["Shader"]
     nt.links.new(shader_out, out.inputs["Surface"])
     return m
+
+
+def copy_texture_node(nt, img_node):
+    """A new Image Texture node in node tree ``nt`` reading ``img_node``'s image the same way
+    (interpolation, extension, projection) through the same UV map."""
+    tex = nt.nodes.new("ShaderNodeTexImage")
+    tex.image = img_node.image
+    tex.interpolation = img_node.interpolation
+    tex.extension = img_node.extension
+    tex.projection = img_node.projection
+    uv = nt.nodes.new("ShaderNodeUVMap")
+    uv.uv_map = image_uv_map(img_node) or ""
+    nt.links.new(uv.outputs["UV"], tex.inputs["Vector"])
+    return tex
 
 
 def _add_target(mat, image) -> None:

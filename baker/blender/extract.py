@@ -145,7 +145,7 @@ def load_blend(path: str | Path, allow_external_files: bool = False) -> Scene:
 
     Raises InputError E-NO-FILE / E-NOT-BLEND / E-BAD-IMAGE / E-UNSAFE-PATH, BlenderError E-NO-BPY.
     """
-    bpy = open_blend(path)
+    open_blend(path)
     root = None if allow_external_files else Path(path).resolve().parent
     return replace(scene_from_current(image_root=root), source=str(path))
 

@@ -19,8 +19,8 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import BlenderError, InputError
-from .cycles import _configure_cycles, _reduced_material, material_parts
-from .extract import (BAKE_PROP, GEOMETRY_TYPES, LIGHTMAP_UV, image_uv_map, open_blend,
+from .cycles import _configure_cycles, _reduced_material, copy_texture_node, material_parts
+from .extract import (BAKE_PROP, GEOMETRY_TYPES, LIGHTMAP_UV, open_blend,
                       quiet_stdout, render_visible_objects)
 
 DEFAULT_CAMERA = "baker_default_view"
@@ -234,14 +234,7 @@ def _emission_material(bpy, mat, lightmap):
         mul.inputs["Factor"].default_value = 1.0
         mul.inputs["A"].default_value = (*base, 1.0)
         if img_node is not None and img_node.image is not None:
-            tex = nt.nodes.new("ShaderNodeTexImage")
-            tex.image = img_node.image
-            tex.interpolation = img_node.interpolation
-            tex.extension = img_node.extension
-            tex.projection = img_node.projection
-            tuv = nt.nodes.new("ShaderNodeUVMap")
-            tuv.uv_map = image_uv_map(img_node) or ""
-            nt.links.new(tuv.outputs["UV"], tex.inputs["Vector"])
+            tex = copy_texture_node(nt, img_node)
             nt.links.new(tex.outputs["Color"], mul.inputs["A"])
         nt.links.new(lm.outputs["Color"], mul.inputs["B"])
         em = nt.nodes.new("ShaderNodeEmission")

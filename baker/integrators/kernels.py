@@ -189,25 +189,28 @@ def _eps(px, py, pz, extent):
 
 
 @njit(**JIT)
-def _bilinear(data, off, h, w, u, v, out):
+def _bilinear_taps(h, w, u, v):
+    """The four texels and weights of a bilinear lookup at (u, v), repeat-wrapped, as
+    baker.shading.bilinear: (x0, x1, y0, y1, fx, fy)."""
     x = u * w - 0.5
     y = (1.0 - v) * h - 0.5
     x0f = math.floor(x)
     y0f = math.floor(y)
-    fx = x - x0f
-    fy = y - y0f
     x0 = int(x0f) % w
     y0 = int(y0f) % h
-    x1 = (x0 + 1) % w
-    y1 = (y0 + 1) % h
+    return x0, (x0 + 1) % w, y0, (y0 + 1) % h, x - x0f, y - y0f
+
+
+@njit(**JIT)
+def _bilinear(data, off, h, w, u, v, out):
+    """Bilinear RGB lookup in an (h, w, 3) image stored flat at data[off:]."""
+    x0, x1, y0, y1, fx, fy = _bilinear_taps(h, w, u, v)
     for c in range(3):
         a = data[off + (y0 * w + x0) * 3 + c]
         b = data[off + (y0 * w + x1) * 3 + c]
         cc = data[off + (y1 * w + x0) * 3 + c]
         d = data[off + (y1 * w + x1) * 3 + c]
-        top = a * (1.0 - fx) + b * fx
-        bot = cc * (1.0 - fx) + d * fx
-        out[c] = top * (1.0 - fy) + bot * fy
+        out[c] = (a * (1.0 - fx) + b * fx) * (1.0 - fy) + (cc * (1.0 - fx) + d * fx) * fy
 
 
 # ----------------------------------------------------------------------------- world
@@ -235,17 +238,7 @@ def _env_eval(mode, color, img, to_map, dx, dy, dz, out):
         return
     lx, ly, lz = _apply(to_map, dx, dy, dz)
     u, v = _dir_to_uv(lx, ly, lz)
-    h, w = img.shape[0], img.shape[1]
-    x = u * w - 0.5
-    y = (1.0 - v) * h - 0.5
-    x0f = math.floor(x)
-    y0f = math.floor(y)
-    fx = x - x0f
-    fy = y - y0f
-    x0 = int(x0f) % w
-    y0 = int(y0f) % h
-    x1 = (x0 + 1) % w
-    y1 = (y0 + 1) % h
+    x0, x1, y0, y1, fx, fy = _bilinear_taps(img.shape[0], img.shape[1], u, v)
     for c in range(3):
         top = img[y0, x0, c] * (1.0 - fx) + img[y0, x1, c] * fx
         bot = img[y1, x0, c] * (1.0 - fx) + img[y1, x1, c] * fx

@@ -280,8 +280,6 @@ class Transport:
 
     def images(self, values: np.ndarray) -> list[np.ndarray]:
         """(N,3) texel values -> one dilated (H,W,3) float32 image per atlas."""
-        from ..post import dilate
-
         out = []
         for a, (w, h) in enumerate(self.sizes):
             m = (self.texel_atlas == a) & self.texel_valid
@@ -718,7 +716,6 @@ class RadiosityIntegrator:
         albedo x first bounce at each cosine ray's hit point (not the hit patch's average,
         which is wrong where the irradiance changes by orders of magnitude inside a texel,
         e.g. a ceiling next to a light). Bounces beyond it come from the patches."""
-        R = int(self.cfg.samples)
         E = len(self.emitters)
         gather = int(self.cfg.bounces) > 0
         for lo, hi in self._chunks(src_hi - src_lo):
