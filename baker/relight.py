@@ -49,17 +49,18 @@ def relight(folder, scales: dict[str, float], out=None) -> dict:
     write the result to ``out`` (default: ``folder``, replaced atomically). Returns the new
     manifest."""
     from .integrators.radiosity import Transport
-    from .io import preview, read_json, staged_directory, write_exr, write_json, write_png
+    from .io import preview, staged_directory, write_exr, write_json, write_png
+    from .manifest import load_manifest, resolve_inside
 
     t0 = time.perf_counter()
     folder = Path(folder)
-    manifest = read_json(folder / "manifest.json")
+    manifest = load_manifest(folder)  # checked: every file it names stays inside folder
     name = manifest.get("transport")
     if not name:
         raise InputError("this bake has no radiosity transport", subject=f'folder "{folder}"',
                          fix="re-bake with --method radiosity (within its memory limit)",
                          code="E-NO-TRANSPORT")
-    tp = Transport.load(folder / name)
+    tp = Transport.load(resolve_inside(folder, name, what="transport"))
     names = [e[0] for e in tp.emitters]
     unknown = sorted(set(scales) - set(names))
     if unknown:
@@ -80,7 +81,7 @@ def relight(folder, scales: dict[str, float], out=None) -> dict:
             write_png(stage / a["preview"], preview(img))
         written = {a["file"] for a in new["atlases"]} | {a["preview"] for a in new["atlases"]}
         for f in folder.iterdir():
-            if f.is_file() and f.name not in written and f.name != "manifest.json":
+            if f.is_file() and not f.is_symlink() and f.name not in written and f.name != "manifest.json":
                 try:
                     os.link(f, stage / f.name)
                 except OSError:

@@ -151,3 +151,18 @@ def test_symlink_out_of_the_folder_refused(tmp_path):
 def test_good_manifest_loads(tmp_path):
     (tmp_path / "manifest.json").write_text(json.dumps(GOOD))
     assert load_manifest(tmp_path)["atlases"][0]["width"] == 8
+
+
+def test_relight_refuses_a_manifest_that_writes_outside(tmp_path):
+    """A tampered manifest must not make `baker relight` write files outside its folder."""
+    from baker.relight import relight
+
+    bad = json.loads(json.dumps(GOOD))
+    bad["atlases"][0]["file"] = "../../escaped.exr"
+    bad["transport"] = "transport.npz"
+    (tmp_path / "b").mkdir()
+    (tmp_path / "b" / "manifest.json").write_text(json.dumps(bad))
+    with pytest.raises(BakeError) as e:
+        relight(tmp_path / "b", {"light": 2.0})
+    assert e.value.code == "E-UNSAFE-PATH"
+    assert not (tmp_path.parent / "escaped.exr").exists()
