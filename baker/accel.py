@@ -21,6 +21,28 @@ def default_threads() -> int:
     return max(1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1)
 
 
+def offset_epsilon(extent: float, points: np.ndarray) -> np.ndarray:
+    """(N,) float32 safe offset distance at each point (N,3): grows with the scene's extent
+    and with |p| (float32 has ~7 digits, so a point at 1000 m needs a larger push)."""
+    mag = np.abs(np.asarray(points, np.float32)).max(axis=-1)
+    return (1e-5 * extent + 4e-6 * mag + 1e-7).astype(np.float32)
+
+
+INSET = 8.0  # texel sample points sit this many offset epsilons inside their triangle
+
+
+def inset_points(points: np.ndarray, corners: np.ndarray, extent: float) -> np.ndarray:
+    """Move surface points (N,3) towards the centroid of their triangles (corners (N,3,3)) by
+    INSET offset epsilons (at most half-way). A point clamped onto an edge where two surfaces
+    meet (a crease) would otherwise start its rays on the other surface's plane and leak through
+    it; pulled inside, that surface is safely in front of it."""
+    p = np.asarray(points, np.float64)
+    v = corners.astype(np.float64).mean(axis=1) - p
+    L = np.linalg.norm(v, axis=1)
+    step = np.minimum(INSET * offset_epsilon(extent, p).astype(np.float64), 0.5 * L)
+    return p + v * (step / np.where(L > 0, L, 1.0))[:, None]
+
+
 class Accel:
     """An Embree BVH over triangles.
 
@@ -106,8 +128,7 @@ class Accel:
     def epsilon(self, points: np.ndarray) -> np.ndarray:
         """(N,) float32 safe offset distance at each point: grows with the scene's extent and
         with |p| (float32 has ~7 digits, so a point at 1000 m needs a larger push)."""
-        mag = np.abs(np.asarray(points, np.float32)).max(axis=-1)
-        return (1e-5 * self.extent + 4e-6 * mag + 1e-7).astype(np.float32)
+        return offset_epsilon(self.extent, points)
 
     def offset_origins(self, points: np.ndarray, geo_normals: np.ndarray, directions: np.ndarray):
         """Move points off their surface to the side that ``directions`` leave towards.

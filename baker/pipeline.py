@@ -266,7 +266,7 @@ def bake(source=None, *, out: str | Path | None = None, write: bool = True,
                 rows = idx[t]
                 pos, nrm = np.empty((len(t), 3)), np.empty((len(t), 3))
                 jitter_points(tx_x[t], tx_y[t], tx_tri[t], np.ascontiguousarray(jitter, np.float64),
-                              corners, corner_pos, corner_nrm, geo_nrm, pos, nrm)
+                              corners, corner_pos, corner_nrm, geo_nrm, accel.extent, pos, nrm)
                 moved = tx.moved[rows]
                 if moved.any():  # the leak guard's point: jittering would put it back inside
                     pos[moved] = tx.position[rows[moved]]

@@ -156,9 +156,13 @@ def _closest_bary(q: np.ndarray, p: np.ndarray) -> np.ndarray:
 
 
 def _world(scene, tri: np.ndarray, bary3: np.ndarray):
-    """World position (n,3) and unit shading normal (n,3) at barycentrics bary3 (n,3)."""
+    """World position (n,3) and unit shading normal (n,3) at barycentrics bary3 (n,3); the
+    position is pulled a few offset epsilons into the triangle (`accel.inset_points`)."""
+    from .accel import inset_points
+
     p = scene.positions[scene.triangles[tri]].astype(np.float64)
-    pos = np.einsum("nk,nkj->nj", bary3, p)
+    extent = float(np.ptp(scene.positions, axis=0).max()) if len(scene.positions) else 1.0
+    pos = inset_points(np.einsum("nk,nkj->nj", bary3, p), p, extent)
     nrm = np.einsum("nk,nkj->nj", bary3, scene.corner_normals[tri].astype(np.float64))
     g = _geo_normals(scene, tri).astype(np.float64)
     ln = np.linalg.norm(nrm, axis=1, keepdims=True)

@@ -130,5 +130,5 @@ def test_jittered_texel_points_match_raster():
     pos, nrm = np.empty((len(idx), 3)), np.empty((len(idx), 3))
     jitter_points(tx.x[idx], tx.y[idx], tx.triangle[idx].astype(np.int64), jit, _texel_corners(atlas, 0),
                   sc.positions[sc.triangles].astype(np.float64), sc.corner_normals.astype(np.float64),
-                  acc.geo_normals.astype(np.float64), pos, nrm)
+                  acc.geo_normals.astype(np.float64), acc.extent, pos, nrm)
     assert np.allclose(pos, ref_p, atol=1e-5) and np.allclose(nrm, ref_n, atol=1e-5)

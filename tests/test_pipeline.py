@@ -209,3 +209,20 @@ def test_killed_write_is_recovered(tmp_path):
     recover_interrupted(out)
     assert {p.name: p.read_bytes() for p in out.iterdir()} == before
     assert sorted(p.name for p in tmp_path.iterdir()) == ["o"]
+
+
+def test_furnace_through_the_whole_pipeline():
+    """A closed box of albedo 0.5 emitting 1 everywhere: every texel, border texels on the
+    creases included, is 2 (= Le / (1 - rho)). Sample points on a crease must not leak through
+    the other surface, and the leak guard must not move any of them out of the box."""
+    from _scenes import box_inside
+
+    sc = from_objects([box_inside("box")], [Material("m", (0.5, 0.5, 0.5), emission=(1, 1, 1))])
+    r = baker.bake(sc, write=False, samples=64, bounces=64, texels_per_unit=16)
+    tx, f = r.texels[0], r.films[0]
+    assert not tx.moved.any() and tx.valid.all()
+    m = f.mean()[:, 0]
+    se = np.sqrt(f.variance_of_mean()[:, 0])
+    z = (m - 2.0) / se
+    assert np.abs(z).max() < 5.5, f"worst texel {m[np.abs(z).argmax()]:.3f} (|z| = {np.abs(z).max():.1f})"  # Sidak over 7776 texels
+    assert abs(m.mean() - 2.0) < 4 * np.sqrt((se ** 2).sum()) / len(m) + 2e-3

@@ -88,7 +88,14 @@ def test_positions_on_triangles_and_unit_normals(cornell):
     b = tx.bary.astype(np.float64)
     assert (b >= -1e-6).all() and (b.sum(1) <= 1 + 1e-5).all()
     interp = (1 - b[:, :1] - b[:, 1:]) * p[:, 0] + b[:, :1] * p[:, 1] + b[:, 1:] * p[:, 2]
-    assert np.abs(interp - tx.position).max() < 1e-5
+    # positions are the barycentric point pulled INSET offset epsilons towards the centroid
+    from baker.accel import INSET, offset_epsilon
+
+    ext = float(np.ptp(scene.positions, axis=0).max())
+    pull = np.linalg.norm(interp - tx.position, axis=1)
+    assert (pull <= INSET * offset_epsilon(ext, interp) * 1.01 + 1e-6).all()
+    to_centroid = p.mean(1) - interp
+    assert (np.einsum("ij,ij->i", tx.position - interp, to_centroid) >= -1e-9).all()
     plane = np.einsum("ij,ij->i", tx.position - p[:, 0], tx.geo_normal)
     assert np.abs(plane).max() < 1e-5
     assert np.allclose(np.linalg.norm(tx.normal, axis=1), 1, atol=1e-5)

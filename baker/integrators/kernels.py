@@ -701,13 +701,17 @@ def bounce_resolve(alive, u, org, dirs, pdf_bsdf, above, tri, t, hu, hv, radianc
 # ----------------------------------------------------------------------------- texel points
 
 
+INSET = 8.0  # as baker.accel.INSET
+
+
 @njit(**JIT)
-def jitter_points(x, y, tri, jit, q, P, N, G, pos, nrm):
+def jitter_points(x, y, tri, jit, q, P, N, G, extent, pos, nrm):
     """Points inside texels (x[i] + jit[i,0], y[i] + jit[i,1]) in image coordinates, mapped into
     triangle tri[i] (nearest point in UV space when outside), as raster.sample_points does.
 
     q (T,3,2) image coordinates of triangle corners in this atlas; P (T,3,3) corner positions;
-    N (T,3,3) corner normals; G (T,3) geometric normals (used where the normal vanishes).
+    N (T,3,3) corner normals; G (T,3) geometric normals (used where the normal vanishes);
+    extent: the scene's size (for the inset).
     Writes pos (M,3) and nrm (M,3), float64."""
     m = x.shape[0]
     for i in range(m):
@@ -744,6 +748,16 @@ def jitter_points(x, y, tri, jit, q, P, N, G, pos, nrm):
         for c in range(3):
             pos[i, c] = b[0] * P[t, 0, c] + b[1] * P[t, 1, c] + b[2] * P[t, 2, c]
             nrm[i, c] = b[0] * N[t, 0, c] + b[1] * N[t, 1, c] + b[2] * N[t, 2, c]
+        # pulled a few offset epsilons towards the centroid (baker.accel.inset_points)
+        vx = (P[t, 0, 0] + P[t, 1, 0] + P[t, 2, 0]) / 3.0 - pos[i, 0]
+        vy = (P[t, 0, 1] + P[t, 1, 1] + P[t, 2, 1]) / 3.0 - pos[i, 1]
+        vz = (P[t, 0, 2] + P[t, 1, 2] + P[t, 2, 2]) / 3.0 - pos[i, 2]
+        L = math.sqrt(vx * vx + vy * vy + vz * vz)
+        if L > 0.0:
+            step = min(INSET * float(_eps(pos[i, 0], pos[i, 1], pos[i, 2], extent)), 0.5 * L) / L
+            pos[i, 0] += vx * step
+            pos[i, 1] += vy * step
+            pos[i, 2] += vz * step
         ln = math.sqrt(nrm[i, 0] ** 2 + nrm[i, 1] ** 2 + nrm[i, 2] ** 2)
         for c in range(3):
             nrm[i, c] = nrm[i, c] / ln if ln > 1e-12 else G[t, c]
