@@ -132,3 +132,13 @@ def test_jittered_texel_points_match_raster():
                   sc.positions[sc.triangles].astype(np.float64), sc.corner_normals.astype(np.float64),
                   acc.geo_normals.astype(np.float64), acc.extent, pos, nrm)
     assert np.allclose(pos, ref_p, atol=1e-5) and np.allclose(nrm, ref_n, atol=1e-5)
+
+
+def test_sobol_rotation_matches_the_sampler():
+    sampler = TexelSampler(np.arange(500, dtype=np.int64) * 31, 32, 26, seed=9)
+    rng = np.random.default_rng(3)
+    texel, s = rng.integers(0, 500, 4000), rng.integers(0, 32, 4000)
+    for d0 in (0, 2, 18):
+        assert np.array_equal(FastPathIntegrator._uniforms(sampler, texel, s, d0), sampler.get(texel, s, d0, 8))
+    far = FastPathIntegrator._uniforms(sampler, texel, s, 24)  # past the table: hashed numbers
+    assert np.array_equal(far, sampler.get(texel, s, 24, 8))

@@ -761,3 +761,15 @@ def jitter_points(x, y, tri, jit, q, P, N, G, extent, pos, nrm):
         ln = math.sqrt(nrm[i, 0] ** 2 + nrm[i, 1] ** 2 + nrm[i, 2] ** 2)
         for c in range(3):
             nrm[i, c] = nrm[i, c] / ln if ln > 1e-12 else G[t, c]
+
+
+@njit(**JIT)
+def sobol_rotated(table, shift, texel, s, d0, n, out):
+    """out[i, k] = frac(table[s[i], d0+k] + shift[texel[i], d0+k]), as TexelSampler.get."""
+    top = 1.0 - 2.0 ** -53
+    for i in range(texel.shape[0]):
+        si, ti = s[i], texel[i]
+        for k in range(n):
+            x = table[si, d0 + k] + shift[ti, d0 + k]
+            x -= math.floor(x)
+            out[i, k] = min(x, top)

@@ -263,6 +263,18 @@ class FastPathIntegrator(PathIntegrator):
 
         self.tables = Tables.build(scene, accel, lights, env)
 
+    @staticmethod
+    def _uniforms(sampler: TexelSampler, texel: np.ndarray, s: np.ndarray, d0: int) -> np.ndarray:
+        """sampler.get(texel, s, d0, DIMS_PER_VERTEX), compiled where the Sobol table reaches."""
+        from . import kernels as K
+
+        n = DIMS_PER_VERTEX
+        if d0 + n > sampler.dims:
+            return np.ascontiguousarray(sampler.get(texel, s, d0, n))
+        out = np.empty((len(texel), n))
+        K.sobol_rotated(sampler.table, sampler.shift, texel, s, d0, n, out)
+        return out
+
     def trace(self, pts: SurfacePoints, sampler: TexelSampler, texel: np.ndarray, s: np.ndarray,
               settings: PathSettings) -> np.ndarray:
         from . import kernels as K
@@ -279,8 +291,7 @@ class FastPathIntegrator(PathIntegrator):
         has_emissive = len(self.lights.emissive_triangles) > 0
         for depth in range(settings.bounces + 1):
             n = len(alive)
-            u = np.ascontiguousarray(sampler.get(texel[alive], s[alive], 2 + DIMS_PER_VERTEX * depth,
-                                                 DIMS_PER_VERTEX))
+            u = self._uniforms(sampler, texel[alive], s[alive], 2 + DIMS_PER_VERTEX * depth)
             if has_lights or tb.env_mode:
                 org = np.empty((2 * n, 3), np.float32)
                 dirs = np.empty((2 * n, 3), np.float32)
