@@ -36,8 +36,9 @@ Texel convention of `Atlas.uvs`: v = 0 is the bottom of the image (Blender); tex
 
 from __future__ import annotations
 
-import hashlib
 import contextlib
+import ctypes
+import hashlib
 import json
 import multiprocessing
 import os
@@ -187,7 +188,7 @@ def unwrap_object(positions: np.ndarray, triangles: np.ndarray, options: dict) -
     t = np.ascontiguousarray(triangles, np.uint32)
     T = len(t)
     area = float(_tri_area(p[t.astype(np.int64)]).sum())
-    a = xatlas.Atlas()
+    a = _new_atlas()
     a.add_mesh(p, t)
     po = xatlas.PackOptions()
     po.texels_per_unit = float(UNWRAP_RESOLUTION / np.sqrt(area / 0.6)) if area > 0 else 1.0
@@ -441,9 +442,20 @@ def _pack_isolated(uv_meshes, tpu, padding, resolution, workers, timeout) -> _Pa
     return res[-1]
 
 
+def _new_atlas():
+    """An ``xatlas.Atlas`` that is never destroyed. xatlas::Destroy can deadlock joining its
+    task threads (seen in CI: the main thread stuck in TaskScheduler::~TaskScheduler ->
+    std::thread::join, after the unwrap had finished), so the object gets one reference that is
+    never released: its memory goes with the process. Worker processes are terminated, not shut
+    down, so nothing waits on those threads; in-process use (``workers=0``) leaks a little."""
+    a = xatlas.Atlas()
+    ctypes.pythonapi.Py_IncRef(ctypes.py_object(a))
+    return a
+
+
 def _pack(uv_meshes: list[tuple[np.ndarray, np.ndarray]], tpu: float, padding: int,
           resolution: int):
-    a = xatlas.Atlas()
+    a = _new_atlas()
     for uv, idx in uv_meshes:
         a.add_uv_mesh(np.ascontiguousarray(uv, np.float32), np.ascontiguousarray(idx, np.uint32))
     po = xatlas.PackOptions()
