@@ -120,7 +120,7 @@ def test_reciprocity():
 def test_closure_in_a_closed_box():
     """Inside a closed box every ray lands on a patch: each row of F sums to 1."""
     sc = from_objects([box_inside("box")], [Material("g")])
-    res = bake(sc, texels_per_unit=8, samples=32, leak_guard=False)
+    res = bake(sc, texels_per_unit=8, samples=32)
     rows = np.asarray(res.transport.F.sum(axis=1)).ravel()
     assert res.stats["radiosity"]["fallback_patches"] == 0
     assert np.allclose(rows, 1.0, atol=1e-5), (rows.min(), rows.max())
@@ -128,14 +128,12 @@ def test_closure_in_a_closed_box():
 
 @pytest.mark.parametrize("solver", ["jacobi", "gauss-seidel", "progressive"])
 def test_furnace(solver):
-    """Closed box of albedo rho emitting Le everywhere: every texel = Le / (1 - rho).
-
-    The leak guard is off: at the box's corners it moves a few texel points outside (they
-    then see nothing), which is the guard's business, not the solver's."""
+    """Closed box of albedo rho emitting Le everywhere: every texel = Le / (1 - rho), with the
+    leak guard on (texel points sit inside their triangles, so none is moved out of the box)."""
     rho, Le = 0.5, 1.0
     sc = from_objects([box_inside("box")], [Material("glow", (rho,) * 3, emission=(Le,) * 3)])
-    res = bake(sc, texels_per_unit=12, samples=16, bounces=64, tolerance=1e-8, solver=solver,
-               leak_guard=False)
+    res = bake(sc, texels_per_unit=12, samples=16, bounces=64, tolerance=1e-8, solver=solver)
+    assert not any(tx.moved.any() for tx in res.texels)
     v = np.concatenate([img.reshape(-1, 3)[tx.pixel[tx.valid]] for img, tx in zip(res.lightmaps, res.texels)])
     T = res.transport
     D, G = T.D[0][:, 0].astype(np.float64), T.G[0][:, 0].astype(np.float64)
