@@ -29,7 +29,7 @@ import numpy as np
 
 from .sampling import (SOLID_ANGLE_MIN, orthonormal_basis, sample_spherical_triangle,
                        spherical_triangle_area, sample_concentric_disk, sample_discrete, sample_triangle,
-                       sample_uniform_cone)
+                       sample_uniform_cone, to_world)
 from .errors import InputError
 from .scene import Scene
 
@@ -260,7 +260,7 @@ class LightSampler:
             outside = ds > rs
             cos_max = np.where(outside, np.sqrt(np.maximum(0.0, 1 - (rs / ds) ** 2)), -1.0)
             loc = sample_uniform_cone(u[sphere], cos_max)
-            w = _frame_to_world(loc, -axis[sphere])
+            w = to_world(loc, -axis[sphere])
             cos_t = loc[:, 2]
             t_hit = ds * cos_t - np.sqrt(np.maximum(0.0, rs ** 2 - ds ** 2 * (1 - cos_t ** 2)))
             t_hit = np.where(outside, t_hit, ds * cos_t + np.sqrt(np.maximum(0.0, rs ** 2 - ds ** 2 * (1 - cos_t ** 2))))
@@ -285,7 +285,7 @@ class LightSampler:
         L = self.radiance[idx]
         delta = ch >= 1.0
         loc = sample_uniform_cone(u, ch)
-        wi = np.where(delta[:, None], to_sun, _frame_to_world(loc, to_sun))
+        wi = np.where(delta[:, None], to_sun, to_world(loc, to_sun))
         value = np.where(delta[:, None], L, L * (2 * np.pi * (1 - ch))[:, None])
         return wi, np.full(len(idx), np.inf), value
 
@@ -334,7 +334,3 @@ class LightSampler:
             value[k] = self.radiance[idx[k]] * np.where(t > 0, omega[k], 0.0)[:, None]
         return w, dd, value
 
-
-def _frame_to_world(local: np.ndarray, z: np.ndarray) -> np.ndarray:
-    t, b = orthonormal_basis(z)
-    return local[:, :1] * t + local[:, 1:2] * b + local[:, 2:3] * z

@@ -369,15 +369,6 @@ def _texel_corners(atlas, index: int) -> np.ndarray:
     return np.ascontiguousarray(_texel_coords(atlas, index, np.arange(len(atlas.uvs))))
 
 
-def _take(tx, idx):
-    """Texels restricted to rows ``idx``."""
-    kw = {}
-    for f in dataclasses.fields(tx):
-        v = getattr(tx, f.name)
-        kw[f.name] = v[idx] if isinstance(v, np.ndarray) else v
-    return dataclasses.replace(tx, **kw)
-
-
 def _check_out_dir(out_dir: Path) -> None:
     from .errors import OutputError
 

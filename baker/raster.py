@@ -21,7 +21,7 @@ blocks of triangles.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, fields, replace
 
 import numpy as np
 
@@ -74,6 +74,11 @@ class Texels:
     @property
     def y(self) -> np.ndarray:
         return (self.pixel // self.width).astype(np.int64)
+
+    def take(self, idx) -> "Texels":
+        """These texels restricted to rows ``idx``."""
+        return replace(self, **{f.name: getattr(self, f.name)[idx] for f in fields(self)
+                                if isinstance(getattr(self, f.name), np.ndarray)})
 
     def image(self, values: np.ndarray, fill=0.0) -> np.ndarray:
         """Scatter per-texel ``values`` (N, ...) into an (H, W, ...) image."""

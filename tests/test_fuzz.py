@@ -3,7 +3,6 @@ reader and the manifest loader. Any input gives a result or a BakeError -- never
 exception, never a hang. Budgets are bounded so CI time stays fixed."""
 
 import json
-import shutil
 import tempfile
 from pathlib import Path
 
@@ -33,39 +32,30 @@ line = st.one_of(
 )
 
 
-def _tmp():
-    return Path(tempfile.mkdtemp(prefix="baker-fuzz-"))
+def read_one(name: str, data: bytes, reader):
+    """Write ``data`` as ``name`` in a fresh folder and read it with ``reader(path, folder)``:
+    the result, or None where the reader raised a BakeError (any other exception fails)."""
+    with tempfile.TemporaryDirectory(prefix="baker-fuzz-") as tmp:
+        d = Path(tmp)
+        (d / name).write_bytes(data)
+        try:
+            return reader(d / name, d)
+        except BakeError:
+            return None
 
 
 @FUZZ
 @given(st.lists(line, max_size=40))
 def test_obj_reader_text(lines):
-    d = _tmp()
-    try:
-        p = d / "x.obj"
-        p.write_text("\n".join(lines), encoding="utf-8")  # st.text never draws surrogates
-        try:
-            s = load_obj(p)
-        except BakeError:
-            return
-        assert isinstance(s, Scene) and s.num_triangles > 0
-    finally:
-        shutil.rmtree(d, ignore_errors=True)
+    s = read_one("x.obj", "\n".join(lines).encode("utf-8"),  # st.text never draws surrogates
+                 lambda p, d: load_obj(p))
+    assert s is None or (isinstance(s, Scene) and s.num_triangles > 0)
 
 
 @FUZZ
 @given(st.binary(max_size=400))
 def test_obj_reader_bytes(data):
-    d = _tmp()
-    try:
-        p = d / "x.obj"
-        p.write_bytes(data)
-        try:
-            load_obj(p)
-        except BakeError:
-            pass
-    finally:
-        shutil.rmtree(d, ignore_errors=True)
+    read_one("x.obj", data, lambda p, d: load_obj(p))
 
 
 GOOD = {
@@ -103,32 +93,19 @@ def mutated_manifest(draw):
 @FUZZ
 @given(st.one_of(mutated_manifest(), json_value))
 def test_manifest_loader(m):
-    d = _tmp()
-    try:
-        (d / "manifest.json").write_text(json.dumps(m))
-        try:
-            out = load_manifest(d)
-        except BakeError:
-            return
+    def check(p, d):
+        out = load_manifest(d)
         assert out["format"] == "baker-lightmaps"
         for a in out["atlases"]:
             assert resolve_inside(d, a["file"]).resolve().is_relative_to(d.resolve())
-    finally:
-        shutil.rmtree(d, ignore_errors=True)
+
+    read_one("manifest.json", json.dumps(m).encode(), check)
 
 
 @FUZZ
 @given(st.binary(max_size=300))
 def test_manifest_loader_bytes(data):
-    d = _tmp()
-    try:
-        (d / "manifest.json").write_bytes(data)
-        try:
-            load_manifest(d)
-        except BakeError:
-            pass
-    finally:
-        shutil.rmtree(d, ignore_errors=True)
+    read_one("manifest.json", data, lambda p, d: load_manifest(d))
 
 
 @pytest.mark.parametrize("name", ["../escape.exr", "/etc/passwd", "a/../../b.exr", "~/x", "sub\\..\\x", "", 5, None])

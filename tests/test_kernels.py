@@ -13,7 +13,6 @@ from baker.envmap import Environment
 from baker.integrators.path import FastPathIntegrator, PathIntegrator, PathSettings, SurfacePoints
 from baker.lights import LightSampler
 from baker.obj import load_obj
-from baker.pipeline import _take
 from baker.raster import rasterize, sample_points
 from baker.sampling import TexelSampler
 from baker.scene import Light, World
@@ -55,7 +54,7 @@ def test_trace_matches_reference(bounces):
     s = np.tile(np.arange(spp), len(idx))
     sampler = TexelSampler(idx.astype(np.int64), spp, 2 + 8 * (bounces + 1), seed=5)
     jit = sampler.get(texel, s, 0, 2)
-    pos, nrm, _ = sample_points(sc, atlas, _take(tx, idx[texel]), jit)
+    pos, nrm, _ = sample_points(sc, atlas, tx.take(idx[texel]), jit)
     pts = SurfacePoints(pos.astype(np.float64), nrm.astype(np.float64),
                         tx.geo_normal[idx[texel]].astype(np.float64))
     acc = Accel(sc.positions, sc.triangles, threads=1)
@@ -125,7 +124,7 @@ def test_jittered_texel_points_match_raster():
     idx = rng.integers(0, len(tx), 20000)
     jit = rng.random((len(idx), 2))
     jit[:50] = [0.0, 0.0]  # texel corners: often outside the triangle (border texels)
-    ref_p, ref_n, _ = sample_points(sc, atlas, _take(tx, idx), jit)
+    ref_p, ref_n, _ = sample_points(sc, atlas, tx.take(idx), jit)
     acc = Accel(sc.positions, sc.triangles)
     pos, nrm = np.empty((len(idx), 3)), np.empty((len(idx), 3))
     jitter_points(tx.x[idx], tx.y[idx], tx.triangle[idx].astype(np.int64), jit, _texel_corners(atlas, 0),

@@ -174,13 +174,7 @@ def _reduced_material(bpy, mat):
     kept) plus its emission. ``None`` gives Cycles' default grey."""
     name = f"{DEFAULT_MATERIAL.name if mat is None else mat.name}.baker_diffuse"
     base, emission, img_node = material_parts(mat)
-    m = bpy.data.materials.new(name)
-    m.use_nodes = True
-    nt = m.node_tree
-    nt.nodes.clear()
-    out = nt.nodes.new("ShaderNodeOutputMaterial")
-    out.target = "ALL"
-    out.is_active_output = True
+    m, nt, out = new_node_material(bpy, name)
     diffuse = nt.nodes.new("ShaderNodeBsdfDiffuse")
     diffuse.inputs["Color"].default_value = (*base, 1.0)
     diffuse.inputs["Roughness"].default_value = 0.0
@@ -198,6 +192,18 @@ def _reduced_material(bpy, mat):
         shader_out = add.outputs["Shader"]
     nt.links.new(shader_out, out.inputs["Surface"])
     return m
+
+
+def new_node_material(bpy, name: str):
+    """A new material with an empty node tree and its active output: (material, tree, output)."""
+    m = bpy.data.materials.new(name)
+    m.use_nodes = True
+    nt = m.node_tree
+    nt.nodes.clear()
+    out = nt.nodes.new("ShaderNodeOutputMaterial")
+    out.target = "ALL"
+    out.is_active_output = True
+    return m, nt, out
 
 
 def copy_texture_node(nt, img_node):

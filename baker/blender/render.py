@@ -19,7 +19,8 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import BlenderError, InputError
-from .cycles import _configure_cycles, _reduced_material, copy_texture_node, material_parts
+from .cycles import (_configure_cycles, _reduced_material, copy_texture_node, material_parts,
+                     new_node_material)
 from .extract import (BAKE_PROP, GEOMETRY_TYPES, LIGHTMAP_UV, open_blend,
                       quiet_stdout, render_visible_objects)
 
@@ -212,13 +213,7 @@ def _lightmapped_materials(bpy, visible, images) -> None:
 def _emission_material(bpy, mat, lightmap):
     """Emission = albedo x lightmap (through LightmapUV) + the material's own emission."""
     base, emission, img_node = material_parts(mat)
-    m = bpy.data.materials.new(f"{'default' if mat is None else mat.name}.baker_lightmapped")
-    m.use_nodes = True
-    nt = m.node_tree
-    nt.nodes.clear()
-    out = nt.nodes.new("ShaderNodeOutputMaterial")
-    out.target = "ALL"
-    out.is_active_output = True
+    m, nt, out = new_node_material(bpy, f"{'default' if mat is None else mat.name}.baker_lightmapped")
     shader = None
     if lightmap is not None:
         uv = nt.nodes.new("ShaderNodeUVMap")
