@@ -89,7 +89,6 @@ MAX_SWEEPS = 1000
 BILINEAR = False  # bilinear hit lookup: smoother, but leaks light across sharp edges (a
 # ceiling next to a light hung just under it measured +0.7 % brighter than nearest)
 NEAREST_TEXEL = 2.5  # texels: a hit pixel with no texel takes the nearest one this close
-EDGE_INSET = 1e-3  # barycentric margin that keeps clamped texel points off their triangle's edges
 PATCH_SIZES = (1, 2, 4, 8, 16)
 TRANSPORT_FILE = "transport.npz"
 TRANSPORT_FORMAT = "baker-radiosity-transport"
@@ -540,20 +539,6 @@ class RadiosityIntegrator:
                 p, n, b = sample_points(self.scene, self.atlas, view, u[jj])
                 p = np.asarray(p, np.float64)
                 b = np.asarray(b, np.float64)
-                # a jittered point outside its triangle is clamped onto the triangle's edge;
-                # where that edge is a crease (a wall meeting the floor) the point lies in the
-                # other surface's plane and rays leave through it. Pull such points inside.
-                b3 = np.column_stack([1.0 - b.sum(1), b])
-                edge = b3.min(1) < EDGE_INSET
-                if edge.any():
-                    t_e = view.triangle[edge].astype(np.int64)
-                    b3e = (1.0 - 3 * EDGE_INSET) * np.clip(b3[edge], 0, None) + EDGE_INSET
-                    b3e /= b3e.sum(1, keepdims=True)
-                    tp = self.scene.triangle_positions()[t_e].astype(np.float64)
-                    p[edge] = np.einsum("nk,nkj->nj", b3e, tp)
-                    b[edge] = b3e[:, 1:]
-                    n = np.asarray(n, np.float64)
-                    n[edge] = shading_normal(self.scene, t_e, b3e[:, 1:])
                 moved = tx.moved[rows]
                 if moved.any():
                     p[moved] = tx.position[rows[moved]]
