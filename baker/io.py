@@ -73,15 +73,26 @@ def recover_interrupted(target: str | Path) -> None:
             shutil.rmtree(st, ignore_errors=True)
 
 
+def check_output_dir(target: str | Path) -> None:
+    """OutputError unless ``target`` can become a bake folder: not an existing file, and the
+    nearest existing folder on its path writable."""
+    target = Path(target)
+    if target.exists() and not target.is_dir():
+        raise OutputError("the output path exists and is not a folder", subject=f'path "{target}"',
+                          fix="choose another --out or remove the file", code="E-OUT-NOT-DIR")
+    probe = target if target.exists() else next((p for p in target.parents if p.exists()), Path("."))
+    if not os.access(probe, os.W_OK):
+        raise OutputError("the output folder is not writable", subject=f'path "{target}"',
+                          fix="choose a writable --out", code="E-OUT-NOT-WRITABLE")
+
+
 @contextlib.contextmanager
 def staged_directory(target: str | Path):
     """Yield a fresh temporary folder beside ``target``; when the block succeeds it replaces
     ``target`` whole. On any failure (or Ctrl-C) ``target`` is left exactly as it was; if the
     process is killed, `recover_interrupted` (run here first) tidies up on the next write."""
     target = Path(target)
-    if target.exists() and not target.is_dir():
-        raise OutputError("the output path exists and is not a folder", subject=f'path "{target}"',
-                          fix="choose another --out or remove the file", code="E-OUT-NOT-DIR")
+    check_output_dir(target)
     try:
         target.parent.mkdir(parents=True, exist_ok=True)
         recover_interrupted(target)

@@ -198,10 +198,10 @@ def bake(source=None, *, out: str | Path | None = None, write: bool = True,
         source = bundled_scene()
     out_dir = Path(out) if out is not None else default_out_dir(source)
     if write:
-        from .io import recover_interrupted
+        from .io import check_output_dir, recover_interrupted
 
         recover_interrupted(out_dir)
-        _check_out_dir(out_dir)
+        check_output_dir(out_dir)
     user_progress = progress or (lambda stage, frac: None)
     stage_start: dict[str, float] = {}
 
@@ -367,20 +367,6 @@ def _texel_corners(atlas, index: int) -> np.ndarray:
     from .raster import _texel_coords
 
     return np.ascontiguousarray(_texel_coords(atlas, index, np.arange(len(atlas.uvs))))
-
-
-def _check_out_dir(out_dir: Path) -> None:
-    from .errors import OutputError
-
-    if out_dir.exists() and not out_dir.is_dir():
-        raise OutputError("the output path exists and is not a folder", subject=f'path "{out_dir}"',
-                          fix="choose another --out or remove the file", code="E-OUT-NOT-DIR")
-    probe = out_dir if out_dir.exists() else next((p for p in out_dir.parents if p.exists()), Path("."))
-    import os
-
-    if not os.access(probe, os.W_OK):
-        raise OutputError("the output folder is not writable", subject=f'path "{out_dir}"',
-                          fix="choose a writable --out", code="E-OUT-NOT-WRITABLE")
 
 
 def _manifest(source, scene, atlas, cfg, env, seconds, rays, texels, warnings) -> dict:
