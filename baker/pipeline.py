@@ -51,6 +51,7 @@ class BakeSettings:
     tolerance: float = 1e-4  # radiosity: relative residual at which the solver stops
     memory_limit: float = 2e9  # radiosity: bytes for the transport; above it, matrix-free
     patch_size: int = 0  # radiosity: texel block side of a patch (0: automatic)
+    guide_depth: int = 2  # path: vertices (from the texel) whose bounce may aim at bright surfaces; 0: off
 
     def check(self) -> "BakeSettings":
         def bad(name, msg, fix, code="E-SETTINGS"):
@@ -84,6 +85,9 @@ class BakeSettings:
         if self.threads is not None and int(self.threads) < 1:
             bad("threads", f"must be at least 1, got {self.threads}", "omit it to use all cores",
                 "E-THREADS")
+        if not 0 <= int(self.guide_depth) <= 16:
+            bad("guide_depth", f"must be between 0 and 16, got {self.guide_depth}",
+                "use e.g. --guide-depth 1 (0 turns guiding off)", "E-SETTINGS")
         if self.method not in ("path", "radiosity"):
             bad("method", f"unknown method {self.method!r}", "use path or radiosity", "E-METHOD")
         if self.method == "radiosity":
@@ -255,14 +259,15 @@ def bake(source=None, *, out: str | Path | None = None, write: bool = True,
         corner_pos = np.ascontiguousarray(scene.positions[scene.triangles], np.float64)
         corner_nrm = np.ascontiguousarray(scene.corner_normals, np.float64)
         geo_nrm = np.ascontiguousarray(accel.geo_normals, np.float64)
-        for i, tx in enumerate(texel_sets if rad is None else ()):
-            idx = np.flatnonzero(tx.valid)
+        def texel_points(i, tx, every=False):
+            """rows (N,), keys (N,) and points(t, jitter) -> SurfacePoints for atlas i's valid
+            texels (every: all of them, the leak guard's invalid ones too)."""
+            idx = np.arange(len(tx)) if every else np.flatnonzero(tx.valid)
             keys = (np.int64(i) << np.int64(32)) + tx.pixel[idx].astype(np.int64)
-
             corners = _texel_corners(atlas, i)  # the triangles in this atlas's image coordinates
             tx_x, tx_y, tx_tri = tx.x[idx], tx.y[idx], tx.triangle[idx].astype(np.int64)
 
-            def points(t, jitter, tx=tx, idx=idx, corners=corners, tx_x=tx_x, tx_y=tx_y, tx_tri=tx_tri):
+            def points(t, jitter):
                 rows = idx[t]
                 pos, nrm = np.empty((len(t), 3)), np.empty((len(t), 3))
                 jitter_points(tx_x[t], tx_y[t], tx_tri[t], np.ascontiguousarray(jitter, np.float64),
@@ -271,7 +276,15 @@ def bake(source=None, *, out: str | Path | None = None, write: bool = True,
                 if moved.any():  # the leak guard's point: jittering would put it back inside
                     pos[moved] = tx.position[rows[moved]]
                 ng = tx.geo_normal[rows].astype(np.float64)
-                return SurfacePoints(pos, nrm, ng)
+                return SurfacePoints(pos, nrm, ng, tx_tri[t])
+
+            return idx, keys, points
+
+        if rad is None and cfg.guide_depth > 0 and cfg.bounces > 0 and not lights.empty:
+            say("guide", 0.0)
+            integ.guide = _plan_guide(scene, atlas, integ, texel_sets, texel_points, cfg, cancel)
+        for i, tx in enumerate(texel_sets if rad is None else ()):
+            idx, keys, points = texel_points(i, tx)
 
             def tick(n):
                 done[0] += n
@@ -300,6 +313,7 @@ def bake(source=None, *, out: str | Path | None = None, write: bool = True,
                              sum(int(t.valid.sum()) for t in texel_sets), warnings)
         manifest["stats"]["stage_seconds"] = stage_seconds
         manifest["stats"]["estimate"] = estimate
+        manifest["stats"]["guide_cells"] = integ.guide.cells if integ.guide is not None else 0
         for a, var in zip(manifest["atlases"], variances):
             if var is not None:
                 a["variance"] = f"variance_{a['index']:02d}.exr"
@@ -320,6 +334,23 @@ def bake(source=None, *, out: str | Path | None = None, write: bool = True,
 
 
 SECONDS_PER_RAY = 8e-7  # one core, compiled kernels and Embree together (Cornell box, measured)
+
+
+def _plan_guide(scene, atlas, integ, texel_sets, texel_points, cfg, cancel):
+    """A short direct-light pilot on every atlas -> the guide to its bright texels (or None).
+    Every texel takes part: the leak guard's invalid ones are real surfaces too (the ceiling
+    hidden above a light, the brightest of all)."""
+    from .integrators.guide import PILOT_SAMPLES, build
+    from .integrators.path import PathSettings
+
+    pilot = PathSettings(samples=PILOT_SAMPLES, bounces=0, seed=cfg.seed + 7919)
+    reflected = []
+    for i, tx in enumerate(texel_sets):
+        idx, keys, points = texel_points(i, tx, every=True)
+        film = integ.render(len(idx), keys, points, pilot, cancel=cancel)
+        albedo = integ.albedo(tx.triangle[idx], tx.bary[idx].astype(np.float64))
+        reflected.append(albedo * film.mean())
+    return build(scene, atlas, texel_sets, reflected, depth=cfg.guide_depth)
 
 
 def _total_memory() -> float:

@@ -522,11 +522,13 @@ def _triangle_pdf(tri, px, py, pz, wx, wy, wz, dist, entry_of_tri, pos, ex, ey, 
 
 
 @njit(**JIT)
-def nee_rays(P, Ns, Ng, u, extent, has_lights, kind, rad, pos, axis, ex, ey, radius, cos_half,
+def nee_rays(P, Ns, Ng, u, extent, alpha_v, has_lights, kind, rad, pos, axis, ex, ey, radius, cos_half,
              smooth_inv, sx, sy, disk, soft, area, pmf, cdf, env_mode, env_color, env_img,
              env_func, env_marg, env_cond, env_to_map, env_from_map, org, dirs, tmax, contrib):
     """Two shadow rays per path (light, world): rows 2i and 2i+1 of org/dirs/tmax/contrib.
-    tmax = 0 marks a ray that need not be traced (its contribution is 0)."""
+    tmax = 0 marks a ray that need not be traced (its contribution is 0). alpha_v (m,): the
+    share of each path's bounce drawn by cosine sampling (1 unless guided): the MIS weights use alpha * cos/pi,
+    the bounce's density towards lights and the world, which the guide never picks."""
     m = P.shape[0]
     ls = np.empty(9)
     le = np.empty(3)
@@ -535,6 +537,7 @@ def nee_rays(P, Ns, Ng, u, extent, has_lights, kind, rad, pos, axis, ex, ey, rad
         nx, ny, nz = Ns[i, 0], Ns[i, 1], Ns[i, 2]
         gx, gy, gz = Ng[i, 0], Ng[i, 1], Ng[i, 2]
         eps = _eps(px, py, pz, extent)
+        alpha = alpha_v[i]
         for r in range(2):
             j = 2 * i + r
             tmax[j] = 0.0
@@ -553,7 +556,7 @@ def nee_rays(P, Ns, Ng, u, extent, has_lights, kind, rad, pos, axis, ex, ey, rad
                 if max(ls[4], ls[5], ls[6]) <= 0.0:
                     continue
                 c = cos / PI
-                w = _power(ls[7], c) if ls[8] > 0.0 else 1.0
+                w = _power(ls[7], alpha * c) if ls[8] > 0.0 else 1.0
                 val0, val1, val2 = ls[4] * c * w, ls[5] * c * w, ls[6] * c * w
             else:
                 if env_mode == 0:
@@ -566,7 +569,7 @@ def nee_rays(P, Ns, Ng, u, extent, has_lights, kind, rad, pos, axis, ex, ey, rad
                     continue
                 c = cos / PI
                 _env_eval(env_mode, env_color, env_img, env_to_map, wx, wy, wz, le)
-                w = _power(pdf, c) * c / pdf
+                w = _power(pdf, alpha * c) * c / pdf
                 val0, val1, val2 = le[0] * w, le[1] * w, le[2] * w
             side = 1.0 if gx * wx + gy * wy + gz * wz >= 0.0 else -1.0
             ox, oy, oz = px + gx * side * eps, py + gy * side * eps, pz + gz * side * eps
@@ -624,13 +627,16 @@ def bounce_rays(P, Ns, Ng, u, extent, org, dirs, pdf_bsdf, above):
 
 
 @njit(**JIT)
-def bounce_resolve(alive, u, org, dirs, pdf_bsdf, above, tri, t, hu, hv, radiance, beta,
+def bounce_resolve(alive, u, org, dirs, pdf_bsdf, above, tri, t, hu, hv, radiance, beta, scale, g_scale,
                    P, Ns, Ng, P_new, Ns_new, Ng_new, keep, depth, rr_depth, last,
                    has_emissive, entry_of_tri, l_pos, l_ex, l_ey, l_axis, l_area, l_pmf,
                    env_mode, env_color, env_img, env_func, env_to_map,
                    geo_n, corner_n, corner_uv, tri_mat, tri_emission, mat_base, mat_tex,
                    tex_data, tex_off, tex_h, tex_w):
     """World / emission found by the bounce (MIS), then move to the hit, albedo, roulette.
+    pdf_bsdf[i]: the solid-angle density the bounce was drawn with (cos/pi, or the guide's
+    mixture); scale[i]: (cos/pi) / pdf_bsdf[i], which the throughput takes with the albedo;
+    g_scale[alive[i]]: the product of a path's scales so far (roulette ignores them).
     keep[i] says whether path i goes on; its new vertex is P_new[i], Ns_new[i], Ng_new[i]."""
     m = alive.shape[0]
     le = np.empty(3)
@@ -684,10 +690,15 @@ def bounce_resolve(alive, u, org, dirs, pdf_bsdf, above, tri, t, hu, hv, radianc
             _bilinear(tex_data, tex_off[tx], tex_h[tx], tex_w[tx], uu, vv, le)
             for c in range(3):
                 alb[c] *= le[c]
+        if not scale[i] > 0.0:
+            continue
         for c in range(3):
-            beta[a, c] *= alb[c]
+            beta[a, c] *= alb[c] * scale[i]
+        # roulette on the throughput without the guide's scales (g_scale): a path the guide
+        # weighted down must go on with its small weight, not be boosted back to full weight
+        g_scale[a] *= scale[i]
+        q = min(max(beta[a, 0], beta[a, 1], beta[a, 2]) / g_scale[a], 0.95)
         if depth + 1 >= rr_depth:
-            q = min(max(beta[a, 0], beta[a, 1], beta[a, 2]), 0.95)
             if not (u[i, 7] < q):
                 continue
             for c in range(3):
@@ -773,3 +784,164 @@ def sobol_rotated(table, shift, texel, s, d0, n, out):
             x = table[si, d0 + k] + shift[ti, d0 + k]
             x -= math.floor(x)
             out[i, k] = min(x, top)
+
+
+# ----------------------------------------------------------------------------- guiding
+
+
+@njit(**JIT)
+def _guide_pdf(o, h, b1, b2, g_base, g_w, g_h, g_q, g_jac, g_owner, g_cand, g_prob):
+    """Area density (1/m^2) with which `guide_bounce` picks the point (b1, b2) of triangle h
+    for a vertex on object o."""
+    base = g_base[h]
+    if base < 0:
+        return 0.0
+    b0 = 1.0 - b1 - b2
+    x = b0 * g_q[h, 0, 0] + b1 * g_q[h, 1, 0] + b2 * g_q[h, 2, 0]
+    y = b0 * g_q[h, 0, 1] + b1 * g_q[h, 1, 1] + b2 * g_q[h, 2, 1]
+    ix, iy = int(math.floor(x)), int(math.floor(y))
+    if ix < 0 or iy < 0 or ix >= g_w[h] or iy >= g_h[h]:
+        return 0.0
+    c = base + iy * g_w[h] + ix
+    k = g_cand[c]
+    if g_owner[c] != h or k < 0:
+        return 0.0
+    return g_prob[o, k] * g_jac[h]
+
+
+@njit(**JIT)
+def _surface_at(h, b0, b1, b2, wx, wy, wz, geo_n, corner_n, corner_uv, tri_mat, mat_base, mat_tex,
+                tex_data, tex_off, tex_h, tex_w, out, tmp):
+    """Normals facing against the arriving direction w and albedo at a point of triangle h, as
+    `bounce_resolve` builds them: out[0:3] geometric, out[3:6] shading, out[6:9] albedo."""
+    gx, gy, gz = geo_n[h, 0], geo_n[h, 1], geo_n[h, 2]
+    if gx * wx + gy * wy + gz * wz > 0.0:
+        gx, gy, gz = -gx, -gy, -gz
+    sx_ = b0 * corner_n[h, 0, 0] + b1 * corner_n[h, 1, 0] + b2 * corner_n[h, 2, 0]
+    sy_ = b0 * corner_n[h, 0, 1] + b1 * corner_n[h, 1, 1] + b2 * corner_n[h, 2, 1]
+    sz_ = b0 * corner_n[h, 0, 2] + b1 * corner_n[h, 1, 2] + b2 * corner_n[h, 2, 2]
+    ln = math.sqrt(sx_ * sx_ + sy_ * sy_ + sz_ * sz_)
+    if ln > 0.0:
+        sx_, sy_, sz_ = sx_ / ln, sy_ / ln, sz_ / ln
+    if sx_ * gx + sy_ * gy + sz_ * gz < 0.0:
+        sx_, sy_, sz_ = -sx_, -sy_, -sz_
+    out[0], out[1], out[2], out[3], out[4], out[5] = gx, gy, gz, sx_, sy_, sz_
+    mat = tri_mat[h]
+    out[6], out[7], out[8] = mat_base[mat, 0], mat_base[mat, 1], mat_base[mat, 2]
+    tx = mat_tex[mat]
+    if tx >= 0:
+        uu = b0 * corner_uv[h, 0, 0] + b1 * corner_uv[h, 1, 0] + b2 * corner_uv[h, 2, 0]
+        vv = b0 * corner_uv[h, 0, 1] + b1 * corner_uv[h, 1, 1] + b2 * corner_uv[h, 2, 1]
+        _bilinear(tex_data, tex_off[tx], tex_h[tx], tex_w[tx], uu, vv, tmp)
+        for c in range(3):
+            out[6 + c] *= tmp[c]
+
+
+
+@njit(**JIT)
+def guide_bounce(P, Ns, Ng, obj, u, ug, extent, g_base, g_w, g_h, g_q, g_jac, g_owner, g_cand,
+                 g_prob, g_cdf, g_alpha, g_tri, g_x, g_y, corner_pos, geo_n, org, dirs, pdf_cos,
+                 above, tmax, g_hit, g_b1, g_b2, g_t):
+    """Guided bounces from vertices on objects obj (m,): a share g_alpha[obj] of the paths
+    bounce cosine-weighted (as `bounce_rays`,
+    tmax = inf, g_hit = -1); the others aim at a point y of a bright cell (`_guide_pdf`):
+    their ray is a shadow ray p -> y (tmax), and y (triangle g_hit, barycentrics g_b1, g_b2,
+    at distance g_t along dirs) becomes the next vertex if nothing blocks it. ug: (m, 2) technique and cell uniforms;
+    u[:, 5:7] place the cosine direction or the point in the cell. pdf_cos: cos/pi of the
+    direction taken; above: it leaves on the geometric normal's side (False: the path ends)."""
+    m = P.shape[0]
+    n = g_cdf.shape[1]
+    for i in range(m):
+        o = obj[i]
+        g_hit[i] = -1
+        g_b1[i] = g_b2[i] = 0.0
+        tyx = tyy = tyz = 0.0
+        tmax[i] = np.float32(1e30)
+        nx, ny, nz = Ns[i, 0], Ns[i, 1], Ns[i, 2]
+        px, py, pz = P[i, 0], P[i, 1], P[i, 2]
+        if ug[i, 0] < g_alpha[o]:
+            dx, dy = _disk(u[i, 5], u[i, 6])
+            dz = math.sqrt(max(0.0, 1.0 - dx * dx - dy * dy))
+            wx, wy, wz = _to_world(dx, dy, dz, nx, ny, nz)
+        else:
+            above[i] = False
+            pdf_cos[i] = 0.0
+            dirs[i, 0], dirs[i, 1], dirs[i, 2] = 0.0, 0.0, 1.0
+            for c in range(3):
+                org[i, c] = np.float32(P[i, c])
+            lo, hi = 0, n
+            while lo < hi:
+                mid = (lo + hi) // 2
+                if g_cdf[o, mid] <= ug[i, 1]:
+                    lo = mid + 1
+                else:
+                    hi = mid
+            k = min(lo, n - 1)
+            h = g_tri[k]
+            qx, qy = g_x[k] + u[i, 5], g_y[k] + u[i, 6]
+            ax, ay = g_q[h, 0, 0], g_q[h, 0, 1]
+            bx, by = g_q[h, 1, 0], g_q[h, 1, 1]
+            cx, cy = g_q[h, 2, 0], g_q[h, 2, 1]
+            area2 = (bx - ax) * (cy - ay) - (by - ay) * (cx - ax)
+            if area2 == 0.0:
+                continue
+            b0 = ((cx - bx) * (qy - by) - (cy - by) * (qx - bx)) / area2
+            b1 = ((ax - cx) * (qy - cy) - (ay - cy) * (qx - cx)) / area2
+            b2 = 1.0 - b0 - b1
+            if b0 < 0.0 or b1 < 0.0 or b2 < 0.0:
+                continue  # outside the cell's triangle: this path ends here
+            yx = b0 * corner_pos[h, 0, 0] + b1 * corner_pos[h, 1, 0] + b2 * corner_pos[h, 2, 0]
+            yy = b0 * corner_pos[h, 0, 1] + b1 * corner_pos[h, 1, 1] + b2 * corner_pos[h, 2, 1]
+            yz = b0 * corner_pos[h, 0, 2] + b1 * corner_pos[h, 1, 2] + b2 * corner_pos[h, 2, 2]
+            vx, vy, vz = yx - px, yy - py, yz - pz
+            d = math.sqrt(vx * vx + vy * vy + vz * vz)
+            if not d > 0.0:
+                continue
+            wx, wy, wz = vx / d, vy / d, vz / d
+            gx, gy, gz = geo_n[h, 0], geo_n[h, 1], geo_n[h, 2]
+            if gx * wx + gy * wy + gz * wz > 0.0:
+                gx, gy, gz = -gx, -gy, -gz
+            eps_y = _eps(yx, yy, yz, extent)
+            g_hit[i], g_b1[i], g_b2[i] = h, b1, b2
+            tmax[i] = np.float32(-1.0)  # set below once the origin is known
+            tyx, tyy, tyz = yx + gx * eps_y, yy + gy * eps_y, yz + gz * eps_y
+        gd = Ng[i, 0] * wx + Ng[i, 1] * wy + Ng[i, 2] * wz
+        side = 1.0 if gd >= 0.0 else -1.0
+        eps = _eps(px, py, pz, extent)
+        for c in range(3):
+            org[i, c] = np.float32(P[i, c] + Ng[i, c] * side * eps)
+        if g_hit[i] >= 0:  # aim from the offset origin at y lifted towards p
+            sx_, sy_, sz_ = tyx - org[i, 0], tyy - org[i, 1], tyz - org[i, 2]
+            sl = math.sqrt(sx_ * sx_ + sy_ * sy_ + sz_ * sz_)
+            if not sl > 0.0:
+                g_hit[i] = -1
+                continue
+            wx, wy, wz = sx_ / sl, sy_ / sl, sz_ / sl
+            tmax[i] = np.float32(sl * (1.0 - 1e-5) - 4.0 * eps_y)
+            g_t[i] = sl  # the next vertex: y, lifted by one offset towards p
+            gd = Ng[i, 0] * wx + Ng[i, 1] * wy + Ng[i, 2] * wz
+        pdf_cos[i] = max(wx * nx + wy * ny + wz * nz, 0.0) / PI
+        above[i] = gd > 0.0 and pdf_cos[i] > 0.0
+        dirs[i, 0], dirs[i, 1], dirs[i, 2] = wx, wy, wz
+
+
+@njit(**JIT)
+def guide_mix(obj, g_alpha, dirs, pdf_cos, above, tri, t, hu, hv, geo_n, g_base, g_w, g_h, g_q,
+              g_jac, g_owner, g_cand, g_prob, pdf_mix, scale):
+    """The mixture's solid-angle density of each bounce, alpha cos/pi + (1 - alpha) x the
+    guide's density of the point hit (area density x t^2 / |cos|), and scale = cos/pi / it."""
+    for i in range(tri.shape[0]):
+        o = obj[i]
+        alpha = g_alpha[o]
+        p = alpha * pdf_cos[i]
+        h = tri[i]
+        if above[i] and h >= 0 and alpha < 1.0:
+            pg = _guide_pdf(o, h, float(hu[i]), float(hv[i]), g_base, g_w, g_h, g_q, g_jac,
+                            g_owner, g_cand, g_prob)
+            if pg > 0.0:
+                cos_y = abs(geo_n[h, 0] * dirs[i, 0] + geo_n[h, 1] * dirs[i, 1]
+                            + geo_n[h, 2] * dirs[i, 2])
+                th = float(t[i])
+                p += (1.0 - alpha) * pg * th * th / cos_y if cos_y > 0.0 else math.inf
+        pdf_mix[i] = p
+        scale[i] = pdf_cos[i] / p if p > 0.0 else 0.0

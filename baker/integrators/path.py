@@ -56,6 +56,7 @@ class SurfacePoints:
     position: np.ndarray
     normal: np.ndarray
     geo_normal: np.ndarray
+    triangle: np.ndarray | None = None  # (M,) int the points' triangles, where known
 
 
 class PathIntegrator:
@@ -197,7 +198,7 @@ class PathIntegrator:
         """
         film = Film.zeros(num_texels)
         spp = int(settings.samples)
-        dims = 2 + DIMS_PER_VERTEX * (min(settings.bounces, 16) + 1)
+        dims = self._dims(settings)
         everything = np.arange(num_texels)
         if settings.adaptive_error is None:
             sampler = TexelSampler(keys, spp, dims, settings.seed)
@@ -217,6 +218,10 @@ class PathIntegrator:
             self._render_round(film, texels, pilot_n, int(n), sampler, points, settings, progress,
                                cancel)
         return film
+
+    def _dims(self, settings: PathSettings) -> int:
+        """Sample dimensions a path uses: texel jitter (2), then DIMS_PER_VERTEX per vertex."""
+        return 2 + DIMS_PER_VERTEX * (min(settings.bounces, 16) + 1)
 
     def _render_round(self, film, texels, s0, n, sampler, points, settings, progress, cancel):
         """Samples s0 .. s0+n-1 of ``texels`` (M,) into ``film``."""
@@ -262,13 +267,20 @@ class FastPathIntegrator(PathIntegrator):
         from .kernels import Tables
 
         self.tables = Tables.build(scene, accel, lights, env)
+        self.guide = None  # a guide.Guide: light paths to bright surfaces sampled directly too
+
+    def _dims(self, settings: PathSettings) -> int:
+        from .guide import DIMS
+
+        depth = 0 if self.guide is None else min(self.guide.depth, settings.bounces)
+        return super()._dims(settings) + DIMS * depth
 
     @staticmethod
-    def _uniforms(sampler: TexelSampler, texel: np.ndarray, s: np.ndarray, d0: int) -> np.ndarray:
-        """sampler.get(texel, s, d0, DIMS_PER_VERTEX), compiled where the Sobol table reaches."""
+    def _uniforms(sampler: TexelSampler, texel: np.ndarray, s: np.ndarray, d0: int,
+                  n: int = DIMS_PER_VERTEX) -> np.ndarray:
+        """sampler.get(texel, s, d0, n), compiled where the Sobol table reaches."""
         from . import kernels as K
 
-        n = DIMS_PER_VERTEX
         if d0 + n > sampler.dims:
             return np.ascontiguousarray(sampler.get(texel, s, d0, n))
         out = np.empty((len(texel), n))
@@ -278,27 +290,36 @@ class FastPathIntegrator(PathIntegrator):
     def trace(self, pts: SurfacePoints, sampler: TexelSampler, texel: np.ndarray, s: np.ndarray,
               settings: PathSettings) -> np.ndarray:
         from . import kernels as K
+        from .guide import DIMS
 
         tb = self.tables
         m = len(texel)
         radiance = np.zeros((m, 3))
         beta = np.ones((m, 3))
+        g_scale = np.ones(m)
         alive = np.arange(m)
         P = np.ascontiguousarray(pts.position, np.float64)
         Ns = np.ascontiguousarray(pts.normal, np.float64)
         Ng = np.ascontiguousarray(pts.geo_normal, np.float64)
         has_lights = not self.lights.empty
         has_emissive = len(self.lights.emissive_triangles) > 0
+        g = self.guide if pts.triangle is not None else None
+        g_depth = 0 if g is None else min(g.depth, settings.bounces)  # guided: depth < g_depth
+        obj = g.tri_object[pts.triangle] if g is not None else None  # each vertex's object
+        ones = np.ones(m)
+        g_d0 = super()._dims(settings)
         for depth in range(settings.bounces + 1):
             n = len(alive)
+            guided = depth < g_depth
+            alpha = g.alpha[obj] if guided else ones[:n]
             u = self._uniforms(sampler, texel[alive], s[alive], 2 + DIMS_PER_VERTEX * depth)
             if has_lights or tb.env_mode:
                 org = np.empty((2 * n, 3), np.float32)
                 dirs = np.empty((2 * n, 3), np.float32)
                 tmax = np.empty(2 * n, np.float32)
                 contrib = np.empty((2 * n, 3))
-                K.nee_rays(P, Ns, Ng, u, tb.extent, has_lights, *tb.light_args(), *tb.env_args(),
-                           org, dirs, tmax, contrib)
+                K.nee_rays(P, Ns, Ng, u, tb.extent, alpha, has_lights, *tb.light_args(),
+                           *tb.env_args(), org, dirs, tmax, contrib)
                 traced = tmax > 0
                 blocked = self.accel.occluded(org[traced], dirs[traced], tmax[traced])
                 self._count(int(traced.sum()))
@@ -310,13 +331,19 @@ class FastPathIntegrator(PathIntegrator):
             dirs = np.empty((n, 3), np.float64)
             pdf_b = np.empty(n)
             above = np.empty(n, np.bool_)
-            K.bounce_rays(P, Ns, Ng, u, tb.extent, org, dirs, pdf_b, above)
-            tri, t, hu, hv = self.accel.intersect(org, dirs)
-            self._count(n)
+            if guided:
+                ug = self._uniforms(sampler, texel[alive], s[alive], g_d0 + DIMS * depth, DIMS)
+                tri, t, hu, hv, pdf_b, scale = self._guided_bounce(g, P, Ns, Ng, obj, u, ug, org,
+                                                                   dirs, pdf_b, above)
+            else:
+                K.bounce_rays(P, Ns, Ng, u, tb.extent, org, dirs, pdf_b, above)
+                tri, t, hu, hv = self.accel.intersect(org, dirs)
+                self._count(n)
+                scale = ones[:n]
             keep = np.empty(n, np.bool_)
             P2, Ns2, Ng2 = np.empty((n, 3)), np.empty((n, 3)), np.empty((n, 3))
-            K.bounce_resolve(alive, u, org, dirs, pdf_b, above, tri, t, hu, hv, radiance, beta,
-                             P, Ns, Ng, P2, Ns2, Ng2, keep, depth, settings.rr_depth, last,
+            K.bounce_resolve(alive, u, org, dirs, pdf_b, above, tri, t, hu, hv, radiance, beta, scale,
+                             g_scale, P, Ns, Ng, P2, Ns2, Ng2, keep, depth, settings.rr_depth, last,
                              has_emissive, tb.entry_of_tri, tb.l_pos, tb.l_ex, tb.l_ey, tb.l_axis, tb.l_area, tb.l_pmf,
                              tb.env_mode, tb.env_color, tb.env_img, tb.env_func, tb.env_to_map,
                              *tb.surface_args())
@@ -326,4 +353,39 @@ class FastPathIntegrator(PathIntegrator):
             if not k.size:
                 break
             alive, P, Ns, Ng = alive[k], P2[k], Ns2[k], Ng2[k]
+            if depth + 1 < g_depth:
+                obj = g.tri_object[tri[k]]
         return radiance
+
+    def _guided_bounce(self, g, P, Ns, Ng, obj, u, ug, org, dirs, pdf_cos, above):
+        """Bounces drawn from the guide's mixture (`kernels.guide_bounce`): cosine rays are
+        intersected, guided ones are shadow rays to their chosen point. Returns the hits (tri,
+        t, hu, hv) and the mixture density and throughput scale of each bounce."""
+        from . import kernels as K
+
+        tb = self.tables
+        n = len(P)
+        tmax = np.empty(n, np.float32)
+        g_hit = np.empty(n, np.int64)
+        g_b1, g_b2, g_t = np.empty(n), np.empty(n), np.empty(n)
+        K.guide_bounce(P, Ns, Ng, obj, u, ug, tb.extent, *g.sample_args(), tb.geo_n, org, dirs,
+                       pdf_cos, above, tmax, g_hit, g_b1, g_b2, g_t)
+        tri = np.full(n, -1, np.int32)
+        t = np.zeros(n, np.float32)
+        hu, hv = np.zeros(n, np.float32), np.zeros(n, np.float32)
+        cos_rows = np.flatnonzero((g_hit < 0) & above)
+        if cos_rows.size:
+            tri[cos_rows], t[cos_rows], hu[cos_rows], hv[cos_rows] = self.accel.intersect(
+                org[cos_rows], dirs[cos_rows])
+        g_rows = np.flatnonzero((g_hit >= 0) & above & (tmax > 0))
+        if g_rows.size:
+            blocked = self.accel.occluded(org[g_rows], dirs[g_rows], tmax[g_rows])
+            above[g_rows[blocked]] = False  # the chosen point is hidden: the path ends
+            ok = g_rows[~blocked]
+            tri[ok], t[ok], hu[ok], hv[ok] = g_hit[ok], g_t[ok], g_b1[ok], g_b2[ok]
+        above[(g_hit >= 0) & ~(tmax > 0)] = False
+        self._count(int(cos_rows.size + g_rows.size))
+        pdf_mix, scale = np.empty(n), np.empty(n)
+        K.guide_mix(obj, g.alpha, dirs, pdf_cos, above, tri, t, hu, hv, tb.geo_n, *g.pdf_args(),
+                    pdf_mix, scale)
+        return tri, t, hu, hv, pdf_mix, scale
