@@ -154,3 +154,29 @@ def test_no_guide_without_bright_cells_and_guide_depth_checked(tmp_path):
     with pytest.raises(SettingsError) as e:
         baker.bake(furnace, write=False, guide_depth=-1)
     assert "guide_depth" in str(e.value)
+
+
+def test_guided_bake_with_world_and_a_bright_patch_is_unbiased():
+    """A floor under a constant world, and a shelf whose underside a point light 3 cm below
+    it makes the brightest surface: the floor's bounces are guided to the shelf, and the world
+    and the light found by those bounces keep their full weight (guided vs plain, Z < 4)."""
+    from _scenes import mat4, quad
+    from baker.scene import Light, Material, World, from_objects
+
+    scene = from_objects([quad("floor", (0, 0, 0), 2.0), quad("shelf", (0, 0, 1.0), 0.4, normal_z=-1)],
+                         [Material("grey", (0.8, 0.8, 0.8))],
+                         lights=(Light("bulb", "POINT", (1, 1, 1), 50.0, mat4([0.1, 0.0, 0.97])),),
+                         world=World(color=(0.5, 0.5, 0.5)))
+    kw = dict(write=False, texels_per_unit=8, samples=512, bounces=2)
+    plain = baker.bake(scene, guide_depth=0, **kw)
+    guided = baker.bake(scene, **kw)
+    assert guided.manifest["stats"]["guide_cells"] > 0
+    lum = np.array([0.2126, 0.7152, 0.0722])
+    tx = plain.texels[0]
+    obj = plain.scene.tri_object[tx.triangle[tx.valid]]
+    for o, name in enumerate(("floor", "shelf")):
+        sel = obj == o
+        (a, va), (b, vb) = [(r.films[0].mean() @ lum, r.films[0].variance_of_mean() @ lum ** 2)
+                            for r in (plain, guided)]
+        z = (a[sel].sum() - b[sel].sum()) / np.sqrt(va[sel].sum() + vb[sel].sum())
+        assert abs(z) < 4, (name, z, a[sel].sum(), b[sel].sum())

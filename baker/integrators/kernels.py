@@ -651,7 +651,8 @@ def bounce_resolve(alive, u, org, dirs, pdf_bsdf, above, tri, t, hu, hv, radianc
         if h < 0:
             if env_mode != 0:
                 _env_eval(env_mode, env_color, env_img, env_to_map, wx, wy, wz, le)
-                w = _power(pdf_bsdf[i], _env_pdf(env_mode, env_func, env_to_map, wx, wy, wz))
+                # scale: cos/pi over the density drawn with (1 without a guide)
+                w = _power(pdf_bsdf[i], _env_pdf(env_mode, env_func, env_to_map, wx, wy, wz)) * scale[i]
                 for c in range(3):
                     radiance[a, c] += beta[a, c] * le[c] * w
             continue
@@ -659,7 +660,7 @@ def bounce_resolve(alive, u, org, dirs, pdf_bsdf, above, tri, t, hu, hv, radianc
         if has_emissive and entry_of_tri[h] >= 0:
             pl = _triangle_pdf(h, P[i, 0], P[i, 1], P[i, 2], wx, wy, wz, th, entry_of_tri,
                                l_pos, l_ex, l_ey, l_axis, l_area, l_pmf)
-            w = _power(pdf_bsdf[i], pl)
+            w = _power(pdf_bsdf[i], pl) * scale[i]
             for c in range(3):
                 radiance[a, c] += beta[a, c] * tri_emission[h, c] * w
         if last:
