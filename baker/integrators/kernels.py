@@ -11,9 +11,11 @@ bounce uv, roulette):
 
 1. `nee_rays`: one light sample and one world sample per path -> shadow rays + contributions
 2. Embree ``occluded``; `nee_add` adds the unblocked contributions
-3. `bounce_rays`: cosine-weighted bounce directions -> rays
-4. Embree ``intersect``; `bounce_resolve` adds world / emission found (MIS), moves the path
-   to the hit, multiplies the albedo, plays Russian roulette.
+3. `bounce_rays`: cosine-weighted bounce directions -> rays (on guided vertices
+   `guide_bounce`: a cosine / bright-cell mixture, see `baker.integrators.guide`)
+4. Embree ``intersect`` (and ``occluded`` for guided rays, then `guide_mix`: the mixture's
+   density); `bounce_resolve` adds world / emission found (MIS), moves the path to the hit,
+   multiplies the albedo, plays Russian roulette.
 """
 
 from __future__ import annotations
@@ -808,35 +810,6 @@ def _guide_pdf(o, h, b1, b2, g_base, g_w, g_h, g_q, g_jac, g_owner, g_cand, g_pr
     if g_owner[c] != h or k < 0:
         return 0.0
     return g_prob[o, k] * g_jac[h]
-
-
-@njit(**JIT)
-def _surface_at(h, b0, b1, b2, wx, wy, wz, geo_n, corner_n, corner_uv, tri_mat, mat_base, mat_tex,
-                tex_data, tex_off, tex_h, tex_w, out, tmp):
-    """Normals facing against the arriving direction w and albedo at a point of triangle h, as
-    `bounce_resolve` builds them: out[0:3] geometric, out[3:6] shading, out[6:9] albedo."""
-    gx, gy, gz = geo_n[h, 0], geo_n[h, 1], geo_n[h, 2]
-    if gx * wx + gy * wy + gz * wz > 0.0:
-        gx, gy, gz = -gx, -gy, -gz
-    sx_ = b0 * corner_n[h, 0, 0] + b1 * corner_n[h, 1, 0] + b2 * corner_n[h, 2, 0]
-    sy_ = b0 * corner_n[h, 0, 1] + b1 * corner_n[h, 1, 1] + b2 * corner_n[h, 2, 1]
-    sz_ = b0 * corner_n[h, 0, 2] + b1 * corner_n[h, 1, 2] + b2 * corner_n[h, 2, 2]
-    ln = math.sqrt(sx_ * sx_ + sy_ * sy_ + sz_ * sz_)
-    if ln > 0.0:
-        sx_, sy_, sz_ = sx_ / ln, sy_ / ln, sz_ / ln
-    if sx_ * gx + sy_ * gy + sz_ * gz < 0.0:
-        sx_, sy_, sz_ = -sx_, -sy_, -sz_
-    out[0], out[1], out[2], out[3], out[4], out[5] = gx, gy, gz, sx_, sy_, sz_
-    mat = tri_mat[h]
-    out[6], out[7], out[8] = mat_base[mat, 0], mat_base[mat, 1], mat_base[mat, 2]
-    tx = mat_tex[mat]
-    if tx >= 0:
-        uu = b0 * corner_uv[h, 0, 0] + b1 * corner_uv[h, 1, 0] + b2 * corner_uv[h, 2, 0]
-        vv = b0 * corner_uv[h, 0, 1] + b1 * corner_uv[h, 1, 1] + b2 * corner_uv[h, 2, 1]
-        _bilinear(tex_data, tex_off[tx], tex_h[tx], tex_w[tx], uu, vv, tmp)
-        for c in range(3):
-            out[6 + c] *= tmp[c]
-
 
 
 @njit(**JIT)
