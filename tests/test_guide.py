@@ -57,9 +57,9 @@ def test_cornell_guide_finds_the_gap_above_the_light(cornell_guide):
     assert "light" not in owners  # emitters are sampled as lights, never guided
     # the floor sees the bright cells; no object aims at cells in its own plane
     assert g.alpha[names.index("floor")] < 1.0
-    for o in range(len(names)):
+    for o in range(len(names)):  # every Cornell object is planar or convex: its own cells face away
         own = scene.tri_object[g.tri] == o
-        assert g.prob[o, own].sum() == 0.0 or names[o] not in ("ceiling",)
+        assert g.prob[o, own].sum() == 0.0, names[o]
     np.testing.assert_allclose(g.cdf[g.alpha < 1, -1], 1.0)
 
 
