@@ -44,6 +44,9 @@ def _parser() -> argparse.ArgumentParser:
     b.add_argument("--guide-depth", type=int, default=2,
                    help="path vertices whose bounce may aim straight at bright surfaces, the "
                         "fireflies' source (default 2; 0 = plain cosine bounces)")
+    b.add_argument("--no-denoise", dest="denoise", action="store_false",
+                   help="write the raw Monte Carlo lightmap (by default OpenImageDenoise's lightmap "
+                        "filter cleans it, energy kept per chart, and the raw one is kept beside it)")
     b.add_argument("--seed", type=int, default=0)
     b.add_argument("--threads", type=int, default=None, help="ray-query threads (default: all cores)")
     b.add_argument("--method", choices=("path", "radiosity"), default="path",
@@ -112,7 +115,8 @@ def _bake(args) -> int:
     try:
         result = bake(source, out=args.out, progress=progress, texels_per_unit=args.texels_per_unit,
                       max_size=args.max_size, samples=args.samples, bounces=args.bounces,
-                      seed=args.seed, threads=args.threads, guide_depth=args.guide_depth, method=args.method, keep_uvs=args.keep_uvs,
+                      seed=args.seed, threads=args.threads, guide_depth=args.guide_depth, denoise=args.denoise,
+                      method=args.method, keep_uvs=args.keep_uvs,
                       adaptive_error=args.adaptive_error, min_samples=args.min_samples,
                       max_memory=None if args.max_memory is None else args.max_memory * 1e9,
                       max_seconds=args.max_seconds, clamp_world=args.clamp_world,

@@ -95,7 +95,7 @@ def load_manifest(out_dir: str | Path) -> dict:
         for k in ("width", "height"):
             if not _is_int(a.get(k)) or not 1 <= a[k] <= MAX_SIDE:
                 raise _fail(path, f"atlas {i} has {k} {a.get(k)!r}")
-        for k in ("file", "preview", "variance"):
+        for k in ("file", "preview", "variance", "raw"):
             if k in a:
                 resolve_inside(out_dir, a[k], what=f"atlas {i} {k}")
         if "file" not in a:

@@ -52,6 +52,7 @@ class BakeSettings:
     memory_limit: float = 2e9  # radiosity: bytes for the transport; above it, matrix-free
     patch_size: int = 0  # radiosity: texel block side of a patch (0: automatic)
     guide_depth: int = 2  # path: vertices (from the texel) whose bounce may aim at bright surfaces; 0: off
+    denoise: bool = True  # OpenImageDenoise's lightmap filter, energy kept per chart; the raw bake is kept too
 
     def check(self) -> "BakeSettings":
         def bad(name, msg, fix, code="E-SETTINGS"):
@@ -109,6 +110,7 @@ class BakeResult:
     texels: list = field(default_factory=list)
     films: list = field(default_factory=list)
     variances: list = field(default_factory=list)  # (H,W,3) float32 variance of each texel's mean
+    raw: list = field(default_factory=list)  # denoised bakes: the (H,W,3) raw lightmaps, else []
     transport: object = None  # radiosity: the Transport saved as transport.npz (relighting)
 
     @property
@@ -305,6 +307,14 @@ def bake(source=None, *, out: str | Path | None = None, write: bool = True,
             var = np.zeros((h * w, 3), np.float32)
             var[tx.pixel[idx]] = film.variance_of_mean()
             variances.append(var.reshape(h, w, 3))
+        raw = []
+        if cfg.denoise:
+            from .denoise import denoise_atlas
+
+            say("denoise", 0.0)
+            raw = images
+            images = [denoise_atlas(img, tx.valid_mask(), var, cfg.dilate)
+                      for img, tx, var in zip(raw, texel_sets, variances)]
         say("post", 1.0)
         seconds = time.perf_counter() - t0
         marks = sorted(stage_start.items(), key=lambda kv: kv[1]) + [("end", time.perf_counter())]
@@ -317,6 +327,8 @@ def bake(source=None, *, out: str | Path | None = None, write: bool = True,
         for a, var in zip(manifest["atlases"], variances):
             if var is not None:
                 a["variance"] = f"variance_{a['index']:02d}.exr"
+            if raw:
+                a["raw"] = f"lightmap_{a['index']:02d}_raw.exr"
         if rad is not None:
             manifest["stats"].update(rays=rad.rays, **rad.stats)
             manifest["warnings"] = manifest["warnings"] + rad.warnings
@@ -324,7 +336,7 @@ def bake(source=None, *, out: str | Path | None = None, write: bool = True,
     finally:
         accel.close()
     result = BakeResult(out_dir if write else None, scene, atlas, images, manifest, texel_sets, films,
-                        variances=variances)
+                        variances=variances, raw=raw)
     result.transport = rad.transport if rad is not None else None
     if write:
         say("write", 0.0)
@@ -435,6 +447,8 @@ def write_outputs(result: BakeResult, source) -> None:
         for a, var in zip(result.manifest["atlases"], result.variances):
             if "variance" in a:
                 write_exr(stage / a["variance"], var)
+        for a, img in zip(result.manifest["atlases"], result.raw):
+            write_exr(stage / a["raw"], img)
         save(result.scene, stage / "scene.npz")
         if result.transport is not None:
             result.transport.save(stage / result.manifest["transport"])

@@ -87,6 +87,10 @@ class Texels:
         out[self.pixel] = values
         return out.reshape((self.height, self.width) + values.shape[1:])
 
+    def valid_mask(self) -> np.ndarray:
+        """(H, W) bool: the texels a bake writes (covered and not buried)."""
+        return self.image(self.valid, False)
+
 
 # ----------------------------------------------------------------------------- geometry
 

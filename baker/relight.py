@@ -70,6 +70,13 @@ def relight(folder, scales: dict[str, float], out=None) -> dict:
     s = np.array([float(scales.get(n, current.get(n, 1.0))) for n in names])
     values, res = tp.texel_values(s)
     images = tp.images(values)
+    if manifest.get("settings", {}).get("denoise", False):  # as the bake did
+        from .denoise import denoise_atlas
+
+        raw = images
+        images = [denoise_atlas(img, tp.valid_mask(i), None, tp.dilate) for i, img in enumerate(raw)]
+    else:
+        raw = []
     target = Path(out) if out is not None else folder
     new = dict(manifest)
     new["relight"] = {"scales": dict(zip(names, map(float, s))), "from": str(folder),
@@ -79,7 +86,9 @@ def relight(folder, scales: dict[str, float], out=None) -> dict:
         for a, img in zip(new["atlases"], images):
             write_exr(stage / a["file"], img)
             write_png(stage / a["preview"], preview(img))
-        written = {a["file"] for a in new["atlases"]} | {a["preview"] for a in new["atlases"]}
+        for a, img in zip(new["atlases"], raw):
+            write_exr(stage / a["raw"], img)
+        written = {a[k] for a in new["atlases"] for k in ("file", "preview", "raw") if k in a}
         for f in folder.iterdir():
             if f.is_file() and not f.is_symlink() and f.name not in written and f.name != "manifest.json":
                 try:

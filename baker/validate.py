@@ -117,6 +117,7 @@ class Bake:
     texels: list
     variances: list
     blend: Path
+    raw: list = None  # denoised bakes: the (H,W,3) raw lightmap per atlas; else None per atlas
 
 
 def load_bake(out_dir: str | Path, *, threads: int | None = None) -> Bake:
@@ -153,7 +154,7 @@ def load_bake(out_dir: str | Path, *, threads: int | None = None) -> Bake:
                   object_atlas=np.where(baked, oa, -1).astype(np.int32), sizes=sizes,
                   texels_per_unit=float(m["settings"].get("texels_per_unit") or 0.0),
                   padding=int(m["settings"].get("padding", 2)))
-    lightmaps, variances = [], []
+    lightmaps, variances, raws = [], [], []
     for a in m["atlases"]:
         img = read_exr(resolve_inside(out_dir, a["file"]))
         if img.shape[:2] != (int(a["height"]), int(a["width"])):
@@ -163,6 +164,11 @@ def load_bake(out_dir: str | Path, *, threads: int | None = None) -> Bake:
         lightmaps.append(img)
         vf = resolve_inside(out_dir, a.get("variance", f"variance_{int(a['index']):02d}.exr"))
         variances.append(read_exr(vf) if vf.is_file() else None)
+        rf = resolve_inside(out_dir, a["raw"]) if "raw" in a else None
+        if rf is not None and not rf.is_file():
+            raise InputError("the raw lightmap the manifest names is missing", subject=f'file "{rf}"',
+                             fix="re-bake into this folder", code="E-NO-FILE")
+        raws.append(read_exr(rf) if rf is not None else None)
     if any(v is None for v in variances):
         variances = [None] * len(variances)
     texels = [rasterize(scene, atlas, i) for i in range(atlas.count)]
@@ -172,7 +178,7 @@ def load_bake(out_dir: str | Path, *, threads: int | None = None) -> Bake:
             texels = [leak_guard(scene, accel, tx) for tx in texels]
         finally:
             accel.close()
-    return Bake(out_dir, m, scene, atlas, lightmaps, texels, variances, blend)
+    return Bake(out_dir, m, scene, atlas, lightmaps, texels, variances, blend, raws)
 
 
 def compared_texels(scene, tx) -> np.ndarray:
@@ -401,30 +407,43 @@ def texel_metrics(bake: Bake, ref: Reference, alpha: float = ALPHA, worst: int =
             var_b = s2s * per_seed / spp_bake
             source = "estimated: Cycles' per-sample variance over the bake's samples"
         b_img = bake.lightmaps[i].astype(np.float64) @ LUMA
+        raw = bake.raw[i] if bake.raw else None
+        # a denoised bake: the raw estimate is what its variance describes (Z, dispersion,
+        # alignment); the denoised one is what bias and RMSE judge
+        r_img = raw.astype(np.float64) @ LUMA if raw is not None else b_img
         align = {}
         for o in np.unique(labels[mask]):
-            align[int(o)] = alignment(b_img, c_img, var_b + var_c, mask & (labels == o))
-        parts.append((i, tx, ok, b_img, c_img, var_c, var_b, s2, source, align))
+            align[int(o)] = alignment(r_img, c_img, var_b + var_c, mask & (labels == o))
+        parts.append((i, tx, ok, b_img, r_img, c_img, var_c, var_b, s2, source, align, raw is not None))
     n_all = sum(int(p[2].sum()) for p in parts)
     z_crit = sidak_z(alpha, n_all)
     n_align = sum(len(p[9]) for p in parts) * 2
     t_crit = sidak_z(alpha, n_align) if n_align else 0.0
     atlases, worst_rows = [], []
-    for i, tx, ok, b_img, c_img, var_c, var_b, s2, source, align in parts:
+    for i, tx, ok, b_img, r_img, c_img, var_c, var_b, s2, source, align, has_raw in parts:
         pix = tx.pixel[ok]
         b = b_img.reshape(-1)[pix]
+        r = r_img.reshape(-1)[pix]
         c = c_img.reshape(-1)[pix]
         vc = var_c.reshape(-1)[pix]
         vb = var_b.reshape(-1)[pix]
         sd = np.sqrt(vb + vc)
-        z = np.where(sd > 0, (b - c) / np.where(sd > 0, sd, 1), np.where(b == c, 0.0, np.inf))
+        z = np.where(sd > 0, (r - c) / np.where(sd > 0, sd, 1), np.where(r == c, 0.0, np.inf))
         obj = bake.scene.tri_object[tx.triangle[ok]]
-        st = group_stats(b, c, vc, z, z_crit)
+
+        def stats(m=slice(None)):
+            g = group_stats(b[m], c[m], vc[m], z[m], z_crit)
+            if has_raw and g["texels"]:
+                gr = group_stats(r[m], c[m], vc[m], z[m], z_crit)
+                g["raw"] = {"bias": gr["bias"], "rmse": gr["rmse"]}
+            return g
+
+        st = stats()
         st["bias_stderr"] = float(np.sqrt((vb + vc).sum()) / c.sum()) if c.sum() > 0 else 0.0
         objects = {}
         for o in np.unique(bake.scene.tri_object[tx.triangle]):
             m = obj == o
-            g = group_stats(b[m], c[m], vc[m], z[m], z_crit)
+            g = stats(m)
             g["judged"] = bool(g["texels"] >= MIN_TEXELS)
             al = align.get(int(o), {"texels": 0})
             if "t" in al:
@@ -443,6 +462,7 @@ def texel_metrics(bake: Bake, ref: Reference, alpha: float = ALPHA, worst: int =
         st["width"], st["height"] = tx.width, tx.height
         st["variance_source"] = source
         st["variance_from_bake"] = bake.variances[i] is not None
+        st["denoised"] = has_raw
         atlases.append(st)
         order = np.argsort(-np.abs(z))[:worst]
         for j in order:

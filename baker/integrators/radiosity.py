@@ -277,6 +277,13 @@ class Transport:
         vals = d_src + _indirect(g_src, g_p, u_p, self.source_patch, self.patch_size)
         return vals[:len(self.texel_pixel)], res
 
+    def valid_mask(self, atlas: int) -> np.ndarray:
+        """(H, W) bool: the texels of atlas ``atlas`` that the bake wrote."""
+        w, h = self.sizes[atlas]
+        out = np.zeros(h * w, bool)
+        out[self.texel_pixel[(self.texel_atlas == atlas) & self.texel_valid]] = True
+        return out.reshape(h, w)
+
     def images(self, values: np.ndarray) -> list[np.ndarray]:
         """(N,3) texel values -> one dilated (H,W,3) float32 image per atlas."""
         out = []

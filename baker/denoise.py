@@ -1,0 +1,131 @@
+"""Denoising of a baked atlas: OpenImageDenoise's lightmap filter, kept honest by the raw bake.
+
+A Monte Carlo lightmap at 64 samples has per-texel noise of 20-45 % on the Cornell box
+(fireflies from paths that find the slit round the light). OIDN's ``RTLightmap`` filter (a
+network trained on HDR lightmaps) takes that to about 3 % against a converged Cycles bake, but
+on its own it errs in two ways, and the raw bake (unbiased, with a variance per texel)
+corrects both:
+
+1. It shifts clean texels: up to 2 % (partly between colour channels) on a nearly noise-free
+   bake under a point light. Where raw and filtered differ by more than 2-4 raw standard
+   deviations, the raw texel is blended back in (`keep_significant`).
+2. It treats the rare bright samples as noise and drops their energy: 0.5-2 % too dark per
+   object. Each chart (8-connected run of baked texels) is rescaled, per channel, to the raw
+   bake's texel sum -- shrunk towards no change by how far that difference stands above the
+   raw sum's own noise (James-Stein: ``w = max(0, 1 - var / d^2)``), so small charts whose
+   sums are mostly noise keep the filter's values (`restore_energy`).
+
+The filter sees the dilated image (gutters hold their own chart's values, so it does not
+pull black in at chart borders); afterwards the gutters are dilated again from the
+denoised texels. The filter is scale-equivariant (HDR, auto-exposed), which relighting needs:
+twice the light gives twice the denoised lightmap.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .errors import BakeError
+
+
+def _oidn(image: np.ndarray) -> np.ndarray:
+    try:
+        import pyoidn
+    except ImportError as e:  # pragma: no cover - a dependency of the package
+        raise BakeError("OpenImageDenoise (pyoidn) is not installed", subject="denoise",
+                        fix="pip install pyoidn, or bake with --no-denoise",
+                        code="E-DENOISE") from e
+    try:
+        return pyoidn.denoise(np.ascontiguousarray(image, np.float32),
+                              filter_type=pyoidn.OIDN_FILTER_TYPE_RT_LIGHTMAP, quality="high")
+    except (RuntimeError, ValueError) as e:
+        raise BakeError(f"OpenImageDenoise failed: {e}", subject="denoise",
+                        fix="bake with --no-denoise", code="E-DENOISE") from e
+
+
+def chart_labels(filled: np.ndarray) -> np.ndarray:
+    """(H,W) int64 region id per texel, -1 where not filled: the 8-connected runs of filled
+    texels (the charts: the atlas pads them apart). filled: (H,W) bool."""
+    from scipy import ndimage
+
+    comp, _ = ndimage.label(filled, structure=np.ones((3, 3), bool))
+    return np.where(filled, comp.astype(np.int64) - 1, -1)
+
+
+def restore_energy(raw: np.ndarray, den: np.ndarray, labels: np.ndarray,
+                   variance: np.ndarray | None = None) -> np.ndarray:
+    """Rescale ``den`` per region and channel towards the raw bake's texel sum.
+
+    raw, den: (H,W,3) float; labels: (H,W) int64 region ids (-1: outside); variance: (H,W,3)
+    variance of each raw texel's mean, or None (then the squared residual raw - den stands
+    in, which over-states the noise, so it corrects less). Texels weigh the same (the sum a
+    texel-space comparison judges). Returns (H,W,3) float32."""
+    m = labels >= 0
+    lab = labels[m]
+    n = int(lab.max()) + 1 if lab.size else 0
+    out = den.astype(np.float32).copy()
+    if n == 0:
+        return out
+    r, d = raw[m].astype(np.float64), den[m].astype(np.float64)
+    v = variance[m].astype(np.float64) if variance is not None else (r - d) ** 2
+    sum_r = np.stack([np.bincount(lab, r[:, c], n) for c in range(3)], 1)
+    sum_d = np.stack([np.bincount(lab, d[:, c], n) for c in range(3)], 1)
+    var_r = np.stack([np.bincount(lab, v[:, c], n) for c in range(3)], 1)
+    diff = sum_r - sum_d
+    w = np.clip(1.0 - var_r / np.maximum(diff * diff, 1e-300), 0.0, 1.0)
+    scale = np.where(sum_d > 0, (sum_d + w * diff) / np.where(sum_d > 0, sum_d, 1.0), 1.0)
+    scale[sum_r <= 0] = 0.0  # a chart no light reached stays black (the filter leaks ~1e-7)
+    out[m] = (d * scale[lab]).astype(np.float32)
+    return out
+
+
+TRUST_FROM, TRUST_FULL = 2.0, 4.0  # |raw - denoised| in raw standard deviations
+
+
+def keep_significant(raw: np.ndarray, den: np.ndarray, variance: np.ndarray, filled: np.ndarray,
+                     size: int = 5) -> np.ndarray:
+    """Where the raw texel differs from the filter's by far more than its own noise, the filter
+    erred (it smooths real gradients a little: 2 % at the peak under a point light) and the raw
+    texel is kept; between ``TRUST_FROM`` and ``TRUST_FULL`` standard deviations the two are
+    blended, channel by channel (the filter's errors are partly colour shifts: +-2 % between
+    the channels of a white texel). The noise is the larger of the texel's own variance of the mean
+    and that variance averaged over ``size`` x ``size`` baked texels: a texel whose samples
+    missed the rare bright paths reports too small a variance, and a firefly's variance is
+    its own (averaged away, the firefly would look significant and be kept).
+
+    raw, den, variance: (H,W,3); filled: (H,W) bool. Returns (H,W,3) float64."""
+    from scipy.ndimage import uniform_filter
+
+    f = filled.astype(np.float64)
+    cnt = np.maximum(uniform_filter(f, size, mode="constant"), 1e-12)
+    out = den.astype(np.float64).copy()
+    for c in range(3):  # per channel: the filter's errors are partly colour shifts
+        own = np.maximum(variance[..., c], 0.0)
+        v = np.maximum(own, uniform_filter(np.where(filled, own, 0.0), size, mode="constant") / cnt)
+        diff = raw[..., c].astype(np.float64) - den[..., c]
+        t = np.abs(diff) / np.maximum(np.sqrt(np.maximum(v, 0.0)), 1e-30)
+        w = np.where(filled, np.clip((t - TRUST_FROM) / (TRUST_FULL - TRUST_FROM), 0.0, 1.0), 0.0)
+        out[..., c] += w * diff
+    return out
+
+
+def denoise_atlas(image: np.ndarray, filled: np.ndarray, variance: np.ndarray | None = None,
+                  rings: int = 4) -> np.ndarray:
+    """Denoise one baked atlas.
+
+    image: (H,W,3) float32, the raw bake with its gutters dilated; filled: (H,W) bool, the
+    baked texels; variance: (H,W,3) variance of each texel's mean, or None (radiosity);
+    rings: gutter rings to dilate afterwards. Returns (H,W,3) float32: the baked texels
+    denoised, the rest (gutters, buried texels) dilated from them as in the raw image."""
+    from .post import dilate
+
+    filled = np.asarray(filled, bool)
+    clean = np.maximum(np.nan_to_num(np.asarray(image, np.float32), nan=0.0, posinf=0.0), 0.0)
+    den = np.maximum(_oidn(clean), 0.0).astype(np.float64)
+    if variance is not None:
+        den = keep_significant(clean, den, variance, filled)
+    out = restore_energy(clean, den, chart_labels(filled), variance)
+    out[~filled] = 0.0
+    if rings:
+        out, _ = dilate(out, filled, rings)
+    return out

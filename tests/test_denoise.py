@@ -1,0 +1,124 @@
+"""The denoiser (baker/denoise.py): OIDN's lightmap filter, the raw texels it must not move,
+the chart energy it must not lose, and its place in the bake's outputs."""
+
+import numpy as np
+import baker
+from baker.pipeline import BakeSettings
+from baker.denoise import chart_labels, denoise_atlas, keep_significant, restore_energy
+from baker.io import read_exr
+
+from test_pipeline import point_over_plane
+
+
+def _two_charts(h=64, w=96):
+    """(H,W) bool: two rectangles ("charts") with a 3-texel gutter round them."""
+    filled = np.zeros((h, w), bool)
+    filled[3:61, 3:45] = True
+    filled[3:61, 50:93] = True
+    return filled
+
+
+def _truth(filled):
+    h, w = filled.shape
+    y, x = np.mgrid[0:h, 0:w]
+    left = 0.4 + 0.6 * np.exp(-((x - 20) ** 2 + (y - 30) ** 2) / 300.0)  # a soft bright spot
+    right = 2.0 + 0.02 * x  # a ramp
+    t = np.where(x < 47, left, right)
+    t = np.stack([t, 0.8 * t, 0.6 * t], -1)
+    return np.where(filled[..., None], t, 0.0)
+
+
+def test_chart_labels_are_the_connected_runs():
+    filled = _two_charts()
+    lab = chart_labels(filled)
+    assert (lab[~filled] == -1).all()
+    assert set(np.unique(lab[filled])) == {0, 1}
+    assert lab[10, 10] != lab[10, 60]
+
+
+def test_restore_energy_puts_back_what_the_filter_lost():
+    rng = np.random.default_rng(1)
+    filled = _two_charts()
+    truth = _truth(filled)
+    sd = 0.05 * truth
+    raw = truth + rng.normal(size=truth.shape) * sd
+    den = 0.97 * truth  # a filter 3 % too dark everywhere
+    out = restore_energy(raw, den, chart_labels(filled), sd ** 2)
+    for m in (filled & (np.arange(96) < 47), filled & (np.arange(96) > 47)):
+        got, want = out[m].sum(0), raw[m].sum(0)
+        se = np.sqrt((sd[m] ** 2).sum(0))
+        assert np.all(np.abs(got - want) < 3 * se), (got, want, se)
+        assert np.all(np.abs(got / truth[m].sum(0) - 1) < 0.005)
+    # a region whose raw sum is mostly noise keeps the filter's values
+    lab = chart_labels(filled)
+    big_var = np.full_like(raw, 1e6)
+    out2 = restore_energy(raw, den, lab, big_var)
+    assert np.allclose(out2[filled], den[filled], rtol=1e-6)
+
+
+def test_keep_significant_restores_clean_texels_and_keeps_filtered_noise():
+    rng = np.random.default_rng(2)
+    filled = _two_charts()
+    truth = _truth(filled)
+    sd = np.full(truth.shape, 1e-4)
+    raw = truth + rng.normal(size=truth.shape) * sd
+    den = truth * (1 + 0.02 * np.sin(np.arange(96) / 3.0))[:, None]  # filter errors of up to 2 %
+    out = keep_significant(raw, den, sd ** 2, filled)
+    err = np.abs(out - truth)[filled] / truth[filled]
+    # the raw texels (0.005-0.04 % noise) are kept, to within a few of their standard deviations
+    assert err.max() < 0.003
+    # pure noise: the filter's smoother values stay (almost) everywhere
+    sd = 0.1 * truth
+    raw = truth + rng.normal(size=truth.shape) * sd
+    out = keep_significant(raw, truth, sd ** 2, filled)
+    moved = np.abs(out - truth)[filled] > 1e-9
+    assert moved.mean() < 0.06  # |z| > 2 in ~4.6 % of texels, partly blended
+    rms_out = np.sqrt(np.mean(((out - truth) / np.where(truth > 0, truth, 1))[filled] ** 2))
+    assert rms_out < 0.02  # raw: 0.1
+
+
+def test_denoise_atlas_cuts_the_noise_keeps_the_sums_and_fills_gutters():
+    rng = np.random.default_rng(3)
+    filled = _two_charts()
+    truth = _truth(filled).astype(np.float32)
+    sd = 0.15 * truth
+    raw = (truth + rng.normal(size=truth.shape) * sd).clip(0).astype(np.float32)
+    from baker.post import dilate
+
+    raw_d, _ = dilate(raw, filled, 4)
+    out = denoise_atlas(raw_d, filled, sd ** 2, rings=2)
+    rel = lambda img: np.sqrt(np.mean((img[filled] / truth[filled] - 1) ** 2))  # noqa: E731
+    assert rel(out) < 0.3 * rel(raw), (rel(out), rel(raw))
+    for m in (filled & (np.arange(96) < 47), filled & (np.arange(96) > 47)):
+        assert np.all(np.abs(out[m].sum(0) / truth[m].sum(0) - 1) < 0.01)
+    assert (out[2, 10] > 0).all() and (out[0, 0] == 0).all()  # gutter filled, 2 rings only
+    assert np.allclose(out[2, 10], out[3, 9:12].mean(0), rtol=1e-5)  # from its own chart
+    # scale-equivariant (relighting relies on it) and black stays black
+    out2 = denoise_atlas(2 * raw_d, filled, 4 * sd ** 2, rings=2)
+    assert np.allclose(out2[filled], 2 * out[filled], rtol=2e-4, atol=1e-6)
+    assert not denoise_atlas(np.zeros_like(raw_d), filled, None).any()
+
+
+def test_bake_writes_the_raw_bake_beside_the_denoised_one(tmp_path):
+    kw = dict(samples=16, bounces=1, texels_per_unit=32, seed=3)
+    res = baker.bake(point_over_plane(), out=tmp_path / "d", **kw)
+    plain = baker.bake(point_over_plane(), write=False, denoise=False, **kw)
+    a = res.manifest["atlases"][0]
+    assert a["raw"] == "lightmap_00_raw.exr" and res.manifest["settings"]["denoise"] is True
+    assert np.array_equal(read_exr(tmp_path / "d" / a["raw"]), plain.lightmaps[0])
+    assert np.array_equal(read_exr(tmp_path / "d" / a["file"]), res.lightmaps[0])
+    assert "raw" not in plain.manifest["atlases"][0] and plain.raw == []
+    # direct light under a point light: the denoised texels stay within 1 % of the raw ones
+    tx = res.texels[0]
+    inside = tx.valid & tx.center_inside
+    d = res.lightmaps[0].reshape(-1, 3)[tx.pixel[inside]]
+    r = plain.lightmaps[0].reshape(-1, 3)[tx.pixel[inside]]
+    assert np.abs(d / r - 1).max() < 0.01
+
+
+def test_denoise_setting_and_flag():
+    from baker.cli import _parser
+
+    assert _parser().parse_args(["bake", "--no-denoise"]).denoise is False
+    assert _parser().parse_args(["bake"]).denoise is True
+    assert BakeSettings().denoise is True
