@@ -34,7 +34,8 @@ def _parser() -> argparse.ArgumentParser:
     b.add_argument("--texels-per-unit", type=float, default=None,
                    help="texels per metre (default: about 256x256 texels for the whole scene)")
     b.add_argument("--max-size", type=int, default=2048, help="largest atlas side in texels (default 2048)")
-    b.add_argument("--samples", type=int, default=64, help="paths per texel (default 64)")
+    b.add_argument("--samples", type=int, default=None,
+                   help="paths per texel (default 128; radiosity: rays per texel, default 64)")
     b.add_argument("--bounces", type=int, default=8, help="indirect bounces, 0 = direct only (default 8)")
     b.add_argument("--adaptive-error", type=float, default=None, metavar="F",
                    help="adaptive sampling: stop a texel once its relative error is below F "

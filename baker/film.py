@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 
 @dataclass
@@ -21,10 +22,8 @@ class Film:
 
     def add(self, texel: np.ndarray, value: np.ndarray) -> None:
         """Accumulate one sample per row: texel (M,) indices, value (M,3)."""
-        for c in range(3):
-            self.sum[:, c] += np.bincount(texel, value[:, c], minlength=len(self.count))
-            self.sum_sq[:, c] += np.bincount(texel, value[:, c] ** 2, minlength=len(self.count))
-        self.count += np.bincount(texel, minlength=len(self.count))
+        _add(self.sum, self.sum_sq, self.count, np.ascontiguousarray(texel, np.int64),
+             np.ascontiguousarray(value, np.float64))
 
     def mean(self) -> np.ndarray:
         return self.sum / np.maximum(self.count, 1)[:, None]
@@ -42,3 +41,15 @@ class Film:
         # var of a weighted sum ignoring channel covariance (upper bound up to correlation)
         se = np.sqrt(self.variance_of_mean() @ (w ** 2))
         return np.where(m > 0, se / np.where(m > 0, m, 1), np.inf)
+
+
+@njit(nogil=True, cache=True)
+def _add(total, total_sq, count, texel, value):
+    # rows in order: the same sums whatever batches the samples came in
+    for i in range(texel.shape[0]):
+        t = texel[i]
+        for c in range(3):
+            v = value[i, c]
+            total[t, c] += v
+            total_sq[t, c] += v * v
+        count[t] += 1

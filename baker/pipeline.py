@@ -24,6 +24,9 @@ QUANTITY = "incident diffuse lighting E/pi, linear Rec.709 (outgoing radiance = 
 UV_LAYER = "LightmapUV"
 BUNDLED = Path(__file__).parent / "data"
 PATH_SAMPLES_MAX = 1 << 20
+# denoised, the Cornell box is within 2.4-2.6 % RMSE of a converged Cycles bake at 128 paths
+# (2.7-3.2 % at 64); radiosity's smoother gather gets 2.6 % at 64 rays
+DEFAULT_SAMPLES = {"path": 128, "radiosity": 64}
 
 
 @dataclass(frozen=True)
@@ -33,7 +36,7 @@ class BakeSettings:
     texels_per_unit: float | None = None  # None: about 256^2 texels for the whole scene
     max_size: int = 2048
     padding: int = 2
-    samples: int = 64
+    samples: int | None = None  # paths (radiosity: rays) per texel; None: DEFAULT_SAMPLES[method]
     bounces: int = 8
     seed: int = 0
     threads: int | None = None
@@ -53,6 +56,12 @@ class BakeSettings:
     patch_size: int = 0  # radiosity: texel block side of a patch (0: automatic)
     guide_depth: int = 2  # path: vertices (from the texel) whose bounce may aim at bright surfaces; 0: off
     denoise: bool = True  # OpenImageDenoise's lightmap filter, energy kept per chart; the raw bake is kept too
+
+    def resolved(self) -> "BakeSettings":
+        """These settings with the method's default filled in where ``samples`` is None."""
+        if self.samples is not None:
+            return self
+        return dataclasses.replace(self, samples=DEFAULT_SAMPLES.get(self.method, 64))
 
     def check(self) -> "BakeSettings":
         def bad(name, msg, fix, code="E-SETTINGS"):
@@ -199,7 +208,7 @@ def bake(source=None, *, out: str | Path | None = None, write: bool = True,
     if unknown:
         raise SettingsError(f"unknown setting(s) {sorted(unknown)}", subject="bake",
                             code="E-SETTINGS")
-    cfg = BakeSettings(**settings).check()
+    cfg = BakeSettings(**settings).resolved().check()
     if source is None:
         source = bundled_scene()
     out_dir = Path(out) if out is not None else default_out_dir(source)

@@ -63,7 +63,7 @@ import json
 import math
 import sys
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Callable
 
@@ -82,6 +82,7 @@ SMOOTH = 5  # variance smoothing window (texels)
 WORST = 12
 FAIL_BIAS = 0.02
 FAIL_RMSE = 0.75
+FAIL_RMSE_DENOISED = 0.10  # the limit for denoised bakes (measured 2.4-3.2 % on the Cornell box)
 FAIL_Z = 0.005
 FAIL_DELTA_E = 3.0
 DISPERSION_MIN = 0.6  # mean z^2 below this (bake variance known): the lightmap is too smooth
@@ -95,7 +96,8 @@ class Thresholds:
     """A check fails when its number is beyond its threshold (see the module docstring)."""
 
     bias: float = FAIL_BIAS  # |sum(b)/sum(c) - 1|, per object and per atlas
-    rmse: float = FAIL_RMSE  # noise-corrected relative RMSE, per object and per atlas
+    rmse: float | None = None  # noise-corrected relative RMSE, per object and atlas (None:
+    # FAIL_RMSE, or FAIL_RMSE_DENOISED for a denoised bake)
     z_fail: float = FAIL_Z  # fraction of texels failing the Sidak-corrected Z-test
     delta_e: float = FAIL_DELTA_E  # mean CIEDE2000 per camera
     alpha: float = ALPHA
@@ -408,12 +410,13 @@ def texel_metrics(bake: Bake, ref: Reference, alpha: float = ALPHA, worst: int =
             source = "estimated: Cycles' per-sample variance over the bake's samples"
         b_img = bake.lightmaps[i].astype(np.float64) @ LUMA
         raw = bake.raw[i] if bake.raw else None
-        # a denoised bake: the raw estimate is what its variance describes (Z, dispersion,
-        # alignment); the denoised one is what bias and RMSE judge
+        # a denoised bake: the raw estimate is what its variance describes (Z-test,
+        # dispersion); what ships, the denoised one, is judged by bias, RMSE and alignment (its
+        # error is smaller than var_b says, so the alignment test is conservative there)
         r_img = raw.astype(np.float64) @ LUMA if raw is not None else b_img
         align = {}
         for o in np.unique(labels[mask]):
-            align[int(o)] = alignment(r_img, c_img, var_b + var_c, mask & (labels == o))
+            align[int(o)] = alignment(b_img, c_img, var_b + var_c, mask & (labels == o))
         parts.append((i, tx, ok, b_img, r_img, c_img, var_c, var_b, s2, source, align, raw is not None))
     n_all = sum(int(p[2].sum()) for p in parts)
     z_crit = sidak_z(alpha, n_all)
@@ -469,7 +472,7 @@ def texel_metrics(bake: Bake, ref: Reference, alpha: float = ALPHA, worst: int =
             p = int(pix[j])
             worst_rows.append({"atlas": i, "object": names[int(obj[j])], "x": p % tx.width,
                                "y": p // tx.width, "baker": float(b[j]), "cycles": float(c[j]),
-                               "sigma": float(sd[j]), "z": float(z[j]),
+                               "raw": float(r[j]), "sigma": float(sd[j]), "z": float(z[j]),
                                "relative": float(b[j] / c[j] - 1) if c[j] > 0 else None})
         # images for the report
         zimg = np.full(tx.height * tx.width, np.nan)
@@ -560,8 +563,8 @@ def verdict(texel: dict, camera: dict | None, th: Thresholds) -> list[str]:
     def check(subject, st):
         if abs(st["bias"]) > th.bias:
             out.append(f"{subject}: bias {st['bias']:+.1%} (limit ±{th.bias:.1%})")
-        if st["rmse"] > th.rmse:
-            out.append(f"{subject}: relative RMSE {st['rmse']:.1%} (limit {th.rmse:.1%})")
+        if st["rmse"] > rmse_limit:
+            out.append(f"{subject}: relative RMSE {st['rmse']:.1%} (limit {rmse_limit:.1%})")
         if judge_z and 1 - st["z_pass"] > th.z_fail:
             out.append(f"{subject}: {1 - st['z_pass']:.2%} of texels fail the Z-test "
                        f"(|z| > {texel['z_critical']:.2f}; limit {th.z_fail:.2%})")
@@ -579,6 +582,8 @@ def verdict(texel: dict, camera: dict | None, th: Thresholds) -> list[str]:
 
     for a in texel["atlases"]:
         judge_z = a.get("variance_from_bake", False)
+        rmse_limit = th.rmse if th.rmse is not None else (
+            FAIL_RMSE_DENOISED if a.get("denoised") else FAIL_RMSE)
         if a["texels"]:
             check(f"atlas {a['index']}", a)
         for name, st in a["objects"].items():
@@ -628,6 +633,9 @@ def validate(out_dir: str | Path, report_dir: str | Path | None = None, *, spp: 
                             fix="use e.g. --spp 128", code="E-SPP")
     say("load", 0.0)
     bake = load_bake(out_dir, threads=threads)
+    if th.rmse is None:
+        denoised = bool(bake.raw) and all(r is not None for r in bake.raw)
+        th = replace(th, rmse=FAIL_RMSE_DENOISED if denoised else FAIL_RMSE)
     key = reference_key(bake, spp, resolution)
     ref = None
     candidates = [c for c in (reference, report_dir) if c is not None]
@@ -797,7 +805,8 @@ def render_html(d: dict) -> str:
     s = d["settings"]
     tx = d["texel"]
     parts.append(
-        f"<p class='small'>Thresholds: |bias| ≤ {th['bias']:.1%}, relative RMSE ≤ {th['rmse']:.1%}, "
+        f"<p class='small'>Thresholds: |bias| ≤ {th['bias']:.1%}, relative RMSE ≤ "
+        f"{'auto' if th['rmse'] is None else format(th['rmse'], '.1%')}, "
         f"Z-test failures ≤ {th['z_fail']:.2%} (Šidák α = {th['alpha']}, |z| ≤ {tx['z_critical']:.2f} "
         f"over {tx['texels_compared']} texels), mean ΔE2000 ≤ {th['delta_e']:.2f}. "
         f"Cycles: {s['seeds']} seeds × {s['spp_per_seed']} spp per texel, {s['spp']} spp per pixel, "
@@ -808,6 +817,11 @@ def render_html(d: dict) -> str:
                  "the triangle, fully covered, and more than two texel widths from an emitter. "
                  "Bias = Σbaker/ΣCycles − 1; RMSE corrected for Cycles' own noise, relative to the "
                  "mean; Z = (baker − Cycles)/σ. Luminance.</p>")
+    for a in tx["atlases"]:
+        if a.get("denoised") and "raw" in a:
+            parts.append(f"<p class='small'>Atlas {a['index']} is denoised: bias, RMSE and alignment "
+                         f"judge the denoised lightmap, the Z-test and dispersion the raw bake beside "
+                         f"it (raw: bias {a['raw']['bias']:+.2%}, RMSE {a['raw']['rmse']:.1%}).</p>")
 
     def cells(st):
         def c(v, limit, kind):
@@ -890,8 +904,9 @@ def add_cli(subparsers) -> None:
     v.add_argument("--spp", type=int, default=DEFAULT_SPP,
                    help=f"Cycles samples per texel (over {SEEDS} seeds) and per pixel (default {DEFAULT_SPP})")
     v.add_argument("--fail-bias", type=float, default=FAIL_BIAS, help=f"largest |bias| (default {FAIL_BIAS})")
-    v.add_argument("--fail-rmse", type=float, default=FAIL_RMSE,
-                   help=f"largest noise-corrected relative RMSE (default {FAIL_RMSE})")
+    v.add_argument("--fail-rmse", type=float, default=None,
+                   help=f"largest noise-corrected relative RMSE (default {FAIL_RMSE}, "
+                        f"{FAIL_RMSE_DENOISED} for a denoised bake)")
     v.add_argument("--fail-z", type=float, default=FAIL_Z,
                    help=f"largest fraction of texels failing the Z-test (default {FAIL_Z})")
     v.add_argument("--fail-delta-e", type=float, default=FAIL_DELTA_E,
@@ -910,7 +925,7 @@ def run_cli(args, outdir=None) -> int:
     from .cli import _Progress
 
     progress = _Progress(not getattr(args, "quiet", False))
-    th = Thresholds(bias=getattr(args, "fail_bias", FAIL_BIAS), rmse=getattr(args, "fail_rmse", FAIL_RMSE),
+    th = Thresholds(bias=getattr(args, "fail_bias", FAIL_BIAS), rmse=getattr(args, "fail_rmse", None),
                     z_fail=getattr(args, "fail_z", FAIL_Z),
                     delta_e=getattr(args, "fail_delta_e", FAIL_DELTA_E))
     target = outdir if outdir is not None else args.outdir

@@ -160,26 +160,39 @@ def _needs_bpy():
 
 @pytest.fixture(scope="module")
 def good(tmp_path_factory):
-    """The bundled Cornell box baked at default settings, its per-texel variance saved beside
-    the EXR (what the film holds; see variance_NN.exr in baker.validate), and validated."""
+    """The bundled Cornell box baked raw (denoising off, 64 samples: the per-texel checks see
+    the estimator itself) with its per-texel variance, and validated."""
     _needs_bpy()
     import baker
-    from baker.io import write_exr
 
     from conftest import CORNELL_BLEND
 
     root = tmp_path_factory.mktemp("validate")
     out = root / "bake"
-    res = baker.bake(CORNELL_BLEND, out=out)
-    for i, (tx, film) in enumerate(zip(res.texels, res.films)):
-        idx = np.flatnonzero(tx.valid)
-        v = np.zeros((tx.height * tx.width, 3), np.float32)
-        v[tx.pixel[idx]] = film.variance_of_mean()
-        write_exr(out / f"variance_{i:02d}.exr", v.reshape(tx.height, tx.width, 3))
+    res = baker.bake(CORNELL_BLEND, out=out, samples=64, denoise=False)
+    assert (out / "variance_00.exr").is_file() and not (out / "lightmap_00_raw.exr").exists()
     t0 = time.perf_counter()
     rep = V.validate(out, root / "report_good")
     seconds = time.perf_counter() - t0
     return {"root": root, "bake": out, "report": rep, "seconds": seconds, "res": res}
+
+
+@pytest.fixture(scope="module")
+def denoised(good):
+    """The bundled Cornell box at default settings (denoised), validated against the same
+    Cycles reference."""
+    import baker
+
+    from conftest import CORNELL_BLEND
+
+    out = good["root"] / "bake_default"
+    res = baker.bake(CORNELL_BLEND, out=out)
+    # same scene, same atlas settings: the same UVs, so the same Cycles reference. Its key is the
+    # lightmapped .blend's hash, and Blender's files differ byte-wise between writes (pointers)
+    assert np.array_equal(res.atlas.uvs, good["res"].atlas.uvs)
+    shutil.copy2(good["bake"] / "lightmapped.blend", out / "lightmapped.blend")
+    rep = V.validate(out, good["root"] / "report_default", reference=good["root"] / "report_good")
+    return {"bake": out, "report": rep, "res": res}
 
 
 def _defect(good, name, edit):
@@ -239,6 +252,47 @@ def test_good_cornell_bake_passes(good):
     on_disk = json.loads((folder / "report.json").read_text())
     assert on_disk["passed"] is True and on_disk["texel"]["atlases"][0]["images"]
     assert not list(folder.parent.glob(".report_good.*"))  # no staging left behind
+
+
+@pytest.mark.blender
+@pytest.mark.cycles
+def test_default_denoised_bake_passes(denoised):
+    """The default bake (128 paths, denoised) passes: bias and RMSE judged on the denoised
+    lightmap, the Z-test on the raw one beside it. (Against this 512-spp reference its RMSE
+    reads 2.7-3.5 %; the converged reference of tests/test_cornell_reference.py says 2.5 %.)"""
+    rep = denoised["report"]
+    a = rep.data["texel"]["atlases"][0]
+    print(json.dumps({k: v for k, v in a.items() if k not in ("objects", "_images", "images")},
+                     default=str))
+    assert rep.data["settings"]["reference_reused"]
+    assert rep.passed, rep.failures
+    assert a["denoised"] and a["variance_from_bake"]
+    assert abs(a["bias"]) < 0.01, a["bias"]
+    assert a["rmse"] < 0.05, a["rmse"]
+    assert a["raw"]["rmse"] > 4 * a["rmse"]  # what the denoiser took away
+    assert rep.data["thresholds"]["rmse"] == V.FAIL_RMSE_DENOISED
+    for name, st in a["objects"].items():
+        if st["judged"]:
+            assert abs(st["bias"]) < 0.015, (name, st["bias"])
+    assert all("raw" in w for w in rep.data["texel"]["worst_texels"])
+
+
+@pytest.mark.blender
+@pytest.mark.cycles
+def test_shifted_denoised_lightmap_fails(denoised, good):
+    """What ships is the denoised lightmap: a one-texel shift of it fails (the raw one beside it
+    is untouched)."""
+    from scipy.ndimage import shift
+
+    from baker.io import read_exr, write_exr
+
+    dst = good["root"] / "bake_default_shifted"
+    shutil.copytree(denoised["bake"], dst, ignore=shutil.ignore_patterns("validation"))
+    img = read_exr(dst / "lightmap_00.exr")
+    write_exr(dst / "lightmap_00.exr", shift(img, (0, 1, 0), order=0, mode="nearest").astype(np.float32))
+    rep = V.validate(dst, good["root"] / "report_default_shifted", reference=good["root"] / "report_good")
+    assert not rep.passed
+    assert any("offset" in f or "RMSE" in f for f in rep.failures), rep.failures
 
 
 @pytest.mark.blender
