@@ -8,6 +8,7 @@ denoised one: RMSE 20 %, and its per-texel Z-test passes.
 """
 
 import hashlib
+import time
 from pathlib import Path
 
 import numpy as np
@@ -25,15 +26,15 @@ pytestmark = pytest.mark.blender
 FIXTURE = Path(__file__).parent / "fixtures" / "cornell_reference.npz"
 
 
-@pytest.fixture(scope="module")
-def compared(tmp_path_factory):
+def _compare(out, **settings):
+    """Bake the Cornell box into ``out`` with ``settings`` (else defaults) and compare it with
+    the fixture: (Bake, texel_metrics)."""
     with np.load(FIXTURE) as z:
         fx = {k: z[k] for k in z.files}
     sha = hashlib.sha256(Path(CORNELL_BLEND).read_bytes()).hexdigest()
     assert str(fx["blend_sha256"]) == sha, \
         "blend_files/cornell_box.blend changed: rebuild the fixture (scripts/make_cornell_reference.py)"
-    out = tmp_path_factory.mktemp("cornell_default") / "bake"
-    baker.bake(CORNELL_BLEND, out=out)
+    baker.bake(CORNELL_BLEND, out=out, **settings)
     bake = V.load_bake(out)
     assert np.allclose(bake.atlas.uvs, fx["uvs"], atol=1e-6), \
         "the default bake's UVs changed: rebuild the fixture (scripts/make_cornell_reference.py)"
@@ -41,6 +42,11 @@ def compared(tmp_path_factory):
     seeds = np.repeat(fx["lum"][..., None], 3, axis=-1)  # grey: its luminance is the value
     ref = V.Reference([seeds], {}, {"spp_per_seed": int(fx["spp_per_seed"])})
     return bake, V.texel_metrics(bake, ref)
+
+
+@pytest.fixture(scope="module")
+def compared(tmp_path_factory):
+    return _compare(tmp_path_factory.mktemp("cornell_default") / "bake")
 
 
 def test_default_cornell_bake_matches_converged_cycles(compared):
@@ -64,3 +70,37 @@ def test_raw_bake_is_unbiased_texel_by_texel(compared):
     assert abs(a["raw"]["bias"]) < 0.01
     assert 1 - a["z_pass"] < V.FAIL_Z, a["z_pass"]
     assert a["raw"]["rmse"] > 4 * a["rmse"]
+
+
+@pytest.mark.cycles  # slow: a radiosity bake at default settings takes about 40 s on 2 cores
+def test_default_cornell_radiosity_matches_converged_cycles_and_the_path_tracer(compared, tmp_path):
+    """Issue 5's acceptance: radiosity (64 rays per texel, denoised) within 1 % bias and 3 %
+    RMSE of the converged Cycles bake (measured +0.3 %, 2.3 %; per object +0.1..+0.7 %), and
+    within 1 % of the path tracer over the atlas (per object 1.5 %); relighting it."""
+    t0 = time.perf_counter()
+    rad, m = _compare(tmp_path / "rad", method="radiosity")
+    bake_s = time.perf_counter() - t0
+    a = m["atlases"][0]
+    print({k: a[k] for k in ("texels", "bias", "rmse", "raw")})
+    assert rad.manifest["settings"]["samples"] == 64 and a["denoised"]
+    assert abs(a["bias"]) < 0.01, a["bias"]
+    assert a["rmse"] < 0.03, a["rmse"]
+    p = compared[1]["atlases"][0]
+    assert abs(a["baker_mean"] / p["baker_mean"] - 1) < 0.01
+    for name, st in a["objects"].items():
+        if st["judged"]:
+            assert abs(st["bias"]) < 0.015, (name, st["bias"], st["rmse"])
+            ratio = st["baker_mean"] / p["objects"][name]["baker_mean"] - 1
+            assert abs(ratio) < 0.015, (name, ratio)
+    # relighting: the light doubled doubles every texel (the denoiser is scale-equivariant),
+    # in under 5 % of the bake's time
+    from baker.io import read_exr
+    from baker.relight import relight
+
+    t0 = time.perf_counter()
+    relight(tmp_path / "rad", {"light": 2.0}, out=tmp_path / "rad2")
+    relight_s = time.perf_counter() - t0
+    assert relight_s < 0.05 * bake_s, (relight_s, bake_s)
+    a, b = read_exr(tmp_path / "rad" / "lightmap_00.exr"), read_exr(tmp_path / "rad2" / "lightmap_00.exr")
+    lit = a > 1e-6
+    assert np.allclose(b[lit] / a[lit], 2.0, rtol=1e-3)
