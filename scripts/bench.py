@@ -1,31 +1,36 @@
 """Benchmark baker against raw Embree and against Cycles, scene by scene (not a test).
 
-    python scripts/bench.py [--scenes cornell,room,courtyard,props] [--samples N] [--quick]
-                            [--ref-samples N] [--no-cycles] [--json FILE]
+    python scripts/bench.py [--scenes cornell,room,courtyard,props] [--methods path,radiosity]
+                            [--samples N] [--quick] [--ref-samples N] [--no-cycles] [--json FILE]
 
 For each scene (blend_files/*.blend, built by scripts/make_blend_files.py), in one run:
 
-1. **baker**: one full bake, default settings (or ``--samples``), written to a temporary folder
-   with a fresh chart cache (a cold first bake): wall time of the ``baker.bake`` call
-   (load, charts, texels, path tracing, post, writing the outputs), texels, rays (the
-   manifest's count), rays/s over the whole bake and over the path-tracing stage alone. The
-   Embree wrapper is instrumented (``Accel.intersect`` / ``Accel.occluded`` wrapped) to count
-   closest-hit and shadow rays separately and the seconds spent inside those calls.
-2. **raw Embree**: the same number of rays, in the same closest-hit / shadow proportion, on the
-   same triangles, from a pool of pre-generated rays (cosine-distributed directions from
-   baker's texel points and from the points those rays hit; shadow rays from the same points
-   to light samples from baker's light and world samplers, finite lengths for lights, infinite
-   for suns and the world). Timed two ways: straight ``EmbreeScene.run`` calls in batches of
-   ``--batch`` rays from 2 threads (the ceiling), and through ``baker.accel.Accel`` (its thin
-   wrapper, 2 threads). Ratio = baker's rays/s / raw rays/s (target >= 0.6).
+1. **baker**: one full bake per method (path tracer, radiosity), default settings (or
+   ``--samples``; denoised, as by default), written to a temporary folder with a fresh chart
+   cache (a cold first bake): wall time of the ``baker.bake`` call (load, charts, texels, path
+   tracing, denoising, writing the outputs), texels, rays (the manifest's count), rays/s over
+   the whole bake and over the path-tracing stage alone. The Embree wrapper is instrumented
+   (``Accel.intersect`` / ``Accel.occluded`` wrapped) to count closest-hit and shadow rays
+   separately and the seconds spent inside those calls.
+2. **raw Embree** (path tracer only): the same number of rays, in the same closest-hit / shadow
+   proportion, on the same triangles, from a pool of pre-generated rays (cosine-distributed
+   directions from baker's texel points and from the points those rays hit; shadow rays from
+   the same points to light samples from baker's light and world samplers, finite lengths for
+   lights, infinite for suns and the world). Timed two ways: straight ``EmbreeScene.run`` calls
+   in batches of ``--batch`` rays from 2 threads (the ceiling), and through
+   ``baker.accel.Accel`` (its thin wrapper, 2 threads). Ratio = baker's rays/s / raw rays/s
+   (target >= 0.6).
 3. **Cycles**: the Cycles Diffuse bake (Direct + Indirect, Color off, adaptive sampling off, no
    clamping, same bounce limit as baker) on baker's ``LightmapUV`` layer of the lightmapped
-   .blend. A reference of two seeds at ``--ref-samples`` each; baker's and Cycles' errors are
-   RMSEs against the two seeds' mean over the compared texels (those the two bakers rasterise
-   alike, away from emitters: tests/test_cycles_cornell.py), with the reference's own noise
-   variance, estimated as mean((R1 - R2)^2) / 4, subtracted from every mean squared error.
-   Cycles at two sample counts gives RMSE = k / sqrt(spp) (fitted with the slope fixed at
-   -1/2; the free slope is printed as a check) and time = a + b spp; the spp and the time
+   .blend (every method bakes the same atlas). The reference: for the Cornell box the converged
+   fixture of tests/fixtures/cornell_reference.npz (Cycles, 4 seeds x 2048 spp, when the UVs
+   match), else two seeds at ``--ref-samples`` each. Errors are luminance RMSEs over the
+   compared texels (those the two bakers rasterise alike, away from emitters:
+   tests/test_cycles_cornell.py) with the reference's own noise variance subtracted from every
+   mean squared error; a 2 x 128 spp reference cannot resolve errors of a few per cent (its
+   own noise is 20-30 %), so away from the Cornell box the denoised bakes' errors are upper
+   bounds. Cycles at two sample counts gives RMSE = k / sqrt(spp) (fitted with the slope fixed
+   at -1/2; the free slope is printed as a check) and time = a + b spp; the spp and the time
    Cycles needs to reach baker's RMSE follow, and speedup = that time / baker's wall time
    (target >= 10).
 
@@ -119,10 +124,11 @@ class AccelMeter:
 
 # ----------------------------------------------------------------------------- 1. baker
 
-def run_baker(blend: Path, work: Path, samples: int | None, threads: int | None):
+def run_baker(blend: Path, work: Path, samples: int | None, threads: int | None,
+              method: str = "path"):
     import baker
 
-    settings = {}
+    settings = {"method": method}
     if samples is not None:
         settings["samples"] = samples
     if threads is not None:
@@ -130,12 +136,13 @@ def run_baker(blend: Path, work: Path, samples: int | None, threads: int | None)
     os.environ["BAKER_CACHE_DIR"] = str(work / "chart-cache")  # cold: no cached charts
     with AccelMeter() as meter, quiet_stdout():
         t = time.perf_counter()
-        res = baker.bake(blend, out=work / "bake", **settings)
+        res = baker.bake(blend, out=work / f"bake_{method}", **settings)
         wall = time.perf_counter() - t
     st = res.manifest["stats"]
     stages = st.get("stage_seconds") or {}
     trace_s = stages.get("bake")
     return res, {
+        "method": method, "denoised": bool(res.manifest["settings"].get("denoise")),
         "wall_s": wall, "manifest_s": st.get("seconds"), "texels": int(st["texels"]),
         "samples": int(st.get("samples", samples or 0)), "rays": int(st["rays"]),
         "rays_per_s": st["rays"] / wall, "stage_s": stages,
@@ -313,14 +320,40 @@ def compared_mask(res):
 
 
 def texel_values(res, images, mask):
+    """(M,) float64 luminance of the compared texels."""
     tx = res.texels[0]
-    return images[0].reshape(-1, 3)[tx.pixel[mask]].astype(np.float64)
+    return images[0].reshape(-1, 3)[tx.pixel[mask]].astype(np.float64) @ LUMA
 
 
-def run_cycles(res, work: Path, bounces: int, spp_pair, ref_spp: int, threads: int | None):
+FIXTURE = REPO / "tests" / "fixtures" / "cornell_reference.npz"
+
+
+def converged_reference(res, blend: Path, mask):
+    """The Cornell fixture (Cycles, 4 x 2048 spp on the default bake's UVs), when this bake
+    has those UVs: (reference (M,), variance of its mean (M,)); else None."""
+    import hashlib
+
+    if not FIXTURE.is_file() or blend.name != "cornell_box.blend":
+        return None
+    with np.load(FIXTURE) as z:
+        if str(z["blend_sha256"]) != hashlib.sha256(blend.read_bytes()).hexdigest():
+            return None
+        if z["uvs"].shape != res.atlas.uvs.shape or not np.allclose(z["uvs"], res.atlas.uvs, atol=1e-6):
+            return None
+        lum = z["lum"].astype(np.float64)
+    pix = res.texels[0].pixel[mask]
+    seeds = lum.reshape(lum.shape[0], -1)[:, pix]
+    return seeds.mean(0), seeds.var(0, ddof=1) / seeds.shape[0]
+
+
+def run_cycles(res, blend_in: Path, work: Path, bounces: int, spp_pair, ref_spp: int,
+               threads: int | None):
+    """Cycles on ``res``'s UVs: the reference (the Cornell fixture when it applies, else two
+    seeds of ``ref_spp``) and bakes at the two counts of ``spp_pair``. Returns what
+    `time_to_error` needs."""
     from baker.blender.cycles import bake_diffuse
 
-    blend = work / "bake" / "lightmapped.blend"
+    blend = work / "lightmapped.blend"
     sizes = res.atlas.sizes
     if len(sizes) != 1:
         raise RuntimeError("the benchmark compares single-atlas bakes")
@@ -333,29 +366,43 @@ def run_cycles(res, work: Path, bounces: int, spp_pair, ref_spp: int, threads: i
                                threads=threads)
             return img, time.perf_counter() - t
 
-    log(f"  Cycles reference 2 x {ref_spp} spp")
-    r1, t_r1 = cyc(ref_spp, 101)
-    r2, t_r2 = cyc(ref_spp, 102)
-    R1, R2 = texel_values(res, r1, mask), texel_values(res, r2, mask)
-    ref = 0.5 * (R1 + R2)
-    ref_noise = float(np.mean((R1 - R2) ** 2)) / 4  # variance of the two seeds' mean
+    conv = converged_reference(res, blend_in, mask)
+    if conv is not None:
+        log("  reference: the converged Cornell fixture (Cycles 4 x 2048 spp)")
+        ref, ref_var = conv
+        out = {"reference": "fixture 4 x 2048 spp", "ref_seconds": []}
+    else:
+        log(f"  Cycles reference 2 x {ref_spp} spp")
+        r1, t_r1 = cyc(ref_spp, 101)
+        r2, t_r2 = cyc(ref_spp, 102)
+        R1, R2 = texel_values(res, r1, mask), texel_values(res, r2, mask)
+        ref, ref_var = 0.5 * (R1 + R2), (R1 - R2) ** 2 / 4  # the two seeds' mean and its variance
+        out = {"reference": f"2 x {ref_spp} spp", "ref_seconds": [t_r1, t_r2]}
+    ref_noise = float(np.mean(ref_var))
     scale = float(ref.mean())
-
-    def err(x):
-        mse = float(np.mean((x - ref) ** 2))
-        return {"rmse": float(np.sqrt(max(mse - ref_noise, 0.0))) / scale,
-                "rmse_raw": float(np.sqrt(mse)) / scale,
-                "bias": float(x.sum() / ref.sum() - 1.0)}
-
-    b = texel_values(res, res.lightmaps, mask)
-    out = {"compared_texels": int(mask.sum()), "ref_samples": ref_spp, "ref_seconds": [t_r1, t_r2],
-           "ref_noise_rel": float(np.sqrt(ref_noise)) / scale, "ref_mean": scale,
-           "baker": err(b), "cycles": []}
+    out.update(mask=mask, ref=ref, ref_noise=ref_noise, scale=scale, compared_texels=int(mask.sum()),
+               ref_noise_rel=float(np.sqrt(ref_noise)) / scale, ref_mean=scale, cycles=[])
     for i, spp in enumerate(spp_pair):
         log(f"  Cycles {spp} spp")
         img, secs = cyc(spp, 1 + i)
-        out["cycles"].append({"samples": spp, "seconds": secs, **err(texel_values(res, img, mask))})
-    (c1, c2) = out["cycles"]
+        out["cycles"].append({"samples": spp, "seconds": secs,
+                              **error(out, texel_values(res, img, mask))})
+    return out
+
+
+def error(cy, x):
+    """rRMSE (the reference's noise removed), raw rRMSE and bias of texel values x (M,)."""
+    mse = float(np.mean((x - cy["ref"]) ** 2))
+    return {"rmse": float(np.sqrt(max(mse - cy["ref_noise"], 0.0))) / cy["scale"],
+            "rmse_raw": float(np.sqrt(mse)) / cy["scale"],
+            "bias": float(x.sum() / cy["ref"].sum() - 1.0)}
+
+
+def time_to_error(cy, res, wall_s: float) -> dict:
+    """baker's error against the reference, and the Cycles time to the same error: RMSE =
+    k / sqrt(spp) fitted through Cycles' two counts, time = a + b spp."""
+    out = {"baker": error(cy, texel_values(res, res.lightmaps, cy["mask"]))}
+    (c1, c2) = cy["cycles"]
     n = np.array([c1["samples"], c2["samples"]], float)
     e = np.array([c1["rmse"], c2["rmse"]])
     tt = np.array([c1["seconds"], c2["seconds"]])
@@ -368,36 +415,47 @@ def run_cycles(res, work: Path, bounces: int, spp_pair, ref_spp: int, threads: i
         a_t = float(tt[0] - b_t * n[0])
         t_needed = max(a_t + b_t * spp_needed, 0.0)
         out.update(k=k, free_slope=slope, spp_needed=spp_needed, seconds_per_spp=b_t,
-                   overhead_s=a_t, seconds_needed=t_needed)
+                   overhead_s=a_t, seconds_needed=t_needed, speedup=t_needed / wall_s)
     return out
 
 
 # ----------------------------------------------------------------------------- driver
 
-def bench_scene(key: str, args) -> dict:
+def bench_scene(key: str, args) -> list[dict]:
+    """One row per method: baker, raw Embree on the same rays (path tracer), Cycles."""
     blend = REPO / "blend_files" / f"{SCENES[key]}.blend"
     if not blend.is_file():
         raise SystemExit(f"bench: {blend} is missing: run scripts/make_blend_files.py")
-    row = {"scene": SCENES[key]}
+    rows, bakes = [], []
     with tempfile.TemporaryDirectory(prefix=f"bench-{key}-") as tmp:
         work = Path(tmp)
-        log(f"{SCENES[key]}: baker bake")
-        res, bs = run_baker(blend, work, args.samples, args.threads)
-        row["baker"] = bs
-        log(f"  {bs['wall_s']:.1f} s, {bs['rays'] / 1e6:.1f} M rays; raw Embree, same rays")
-        row["raw"] = raw = run_raw(res, bs, args.raw_threads, args.batch, args.pool)
-        row["ratio_full"] = bs["rays_per_s"] / raw["run_rays_per_s"]
-        row["ratio_trace"] = (bs["trace_rays_per_s"] / raw["run_rays_per_s"]
-                              if bs["trace_rays_per_s"] else None)
+        for method in args.methods:
+            log(f"{SCENES[key]}: baker bake --method {method}")
+            res, bs = run_baker(blend, work, args.samples, args.threads, method)
+            row = {"scene": SCENES[key], "method": method, "baker": bs}
+            log(f"  {bs['wall_s']:.1f} s, {bs['rays'] / 1e6:.1f} M rays")
+            if method == "path":
+                log("  raw Embree, same rays")
+                row["raw"] = raw = run_raw(res, bs, args.raw_threads, args.batch, args.pool)
+                row["ratio_full"] = bs["rays_per_s"] / raw["run_rays_per_s"]
+                row["ratio_trace"] = (bs["trace_rays_per_s"] / raw["run_rays_per_s"]
+                                      if bs["trace_rays_per_s"] else None)
+            rows.append(row)
+            bakes.append(res)
         if not args.no_cycles:
-            spp = bs["samples"]
+            first = bakes[0]
+            for res in bakes[1:]:  # one atlas for all methods, so one Cycles reference
+                assert np.array_equal(res.atlas.uvs, first.atlas.uvs)
+            spp = rows[0]["baker"]["samples"]
             pair = args.cycles_samples or (max(4, spp // 4), spp)
-            bounces = int(res.manifest["settings"]["bounces"])
-            row["cycles"] = cy = run_cycles(res, work, bounces, pair, args.ref_samples,
-                                            args.threads)
-            if "seconds_needed" in cy:
-                row["speedup"] = cy["seconds_needed"] / bs["wall_s"]
-    return row
+            bounces = int(first.manifest["settings"]["bounces"])
+            cy = run_cycles(first, blend, work / f"bake_{args.methods[0]}", bounces, pair,
+                            args.ref_samples, args.threads)
+            public = {k: v for k, v in cy.items() if k not in ("mask", "ref")}
+            for row, res in zip(rows, bakes):
+                row["cycles"] = dict(public, **time_to_error(cy, res, row["baker"]["wall_s"]))
+                row["speedup"] = row["cycles"].get("speedup")
+    return rows
 
 
 def fmt(x, spec=".2f", none="-"):
@@ -405,18 +463,21 @@ def fmt(x, spec=".2f", none="-"):
 
 
 def table(rows) -> str:
-    head = ("scene", "tex", "spp", "rays M", "baker s", "trace s", "Mray/s", "raw Mray/s",
+    head = ("scene", "method", "tex", "spp", "rays M", "baker s", "trace s", "Mray/s", "raw Mray/s",
             "Accel", "ratio", "(trace)", "rRMSE b", "bias b", "cyc spp", "cyc rRMSE",
             "slope", "cyc spp@b", "cyc s@b", "speedup")
     lines = []
     for r in rows:
-        b, w, c = r["baker"], r["raw"], r.get("cycles") or {}
+        b, w, c = r["baker"], r.get("raw") or {}, r.get("cycles") or {}
         cc = c.get("cycles") or []
+        raw_rate = w.get("run_rays_per_s")
         lines.append((
-            r["scene"], f"{b['texels'] // 1000}k", str(b["samples"]), fmt(b["rays"] / 1e6, ".1f"),
+            r["scene"], r["method"] + ("+dn" if b.get("denoised") else ""),
+            f"{b['texels'] // 1000}k", str(b["samples"]), fmt(b["rays"] / 1e6, ".1f"),
             fmt(b["wall_s"], ".1f"), fmt(b["stage_s"].get("bake"), ".1f"),
-            fmt(b["rays_per_s"] / 1e6), fmt(w["run_rays_per_s"] / 1e6),
-            fmt(w["accel_rays_per_s"] / 1e6), fmt(r["ratio_full"]), fmt(r["ratio_trace"]),
+            fmt(b["rays_per_s"] / 1e6), fmt(raw_rate / 1e6 if raw_rate else None),
+            fmt(w["accel_rays_per_s"] / 1e6 if w else None), fmt(r.get("ratio_full")),
+            fmt(r.get("ratio_trace")),
             fmt(c.get("baker", {}).get("rmse"), ".4f"), fmt(c.get("baker", {}).get("bias"), "+.3f"),
             "/".join(str(x["samples"]) for x in cc) or "-",
             "/".join(fmt(x["rmse"], ".4f") for x in cc) or "-",
@@ -433,6 +494,8 @@ def main(argv=None) -> int:
     ap.add_argument("--scenes", default=",".join(SCENES),
                     help=f"comma-separated, of {', '.join(SCENES)} (default: all)")
     ap.add_argument("--samples", type=int, default=None, help="baker spp (default: baker's)")
+    ap.add_argument("--methods", default="path,radiosity",
+                    help="baker methods, comma-separated (default path,radiosity)")
     ap.add_argument("--quick", action="store_true",
                     help="small sample counts (baker 16, Cycles 4/16, reference 2 x 32)")
     ap.add_argument("--ref-samples", type=int, default=None,
@@ -450,6 +513,9 @@ def main(argv=None) -> int:
     for k in keys:
         if k not in SCENES:
             ap.error(f"unknown scene {k!r}: choose from {', '.join(SCENES)}")
+    args.methods = [m.strip() for m in args.methods.split(",") if m.strip()]
+    if not args.methods or any(m not in ("path", "radiosity") for m in args.methods):
+        ap.error("--methods: path and/or radiosity")
     if args.quick and args.samples is None:
         args.samples = 16
     if args.ref_samples is None:
@@ -462,7 +528,7 @@ def main(argv=None) -> int:
 
     t0 = time.perf_counter()
     load0 = os.getloadavg()
-    rows = [bench_scene(k, args) for k in keys]
+    rows = [row for k in keys for row in bench_scene(k, args)]
     total = time.perf_counter() - t0
     load1 = os.getloadavg()
     info = {"loadavg_start": load0, "loadavg_end": load1, "python": sys.version.split()[0], "numpy": np.__version__,
@@ -481,7 +547,8 @@ def main(argv=None) -> int:
           f"{load1[0]:.1f} at the end (above the CPU count: timings shared the CPUs)")
     print(f"ratio = baker rays/s (whole bake; (trace): path-tracing stage) "
           f"/ raw EmbreeScene.run rays/s, {args.raw_threads} threads, batches of {args.batch}; "
-          f"rRMSE = RMSE / mean vs Cycles {args.ref_samples} spp x 2 seeds, its noise removed; "
+          f"rRMSE = luminance RMSE / mean vs Cycles (the Cornell fixture, 4 x 2048 spp, where "
+          f"the UVs match; else {args.ref_samples} spp x 2 seeds), its noise removed; +dn: denoised; "
           f"speedup = Cycles seconds to baker's rRMSE / baker seconds (Cycles' first-call "
           f"start-up is in the reference bakes, not in the fit)")
     return 0
