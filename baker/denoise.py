@@ -45,6 +45,19 @@ def _oidn(image: np.ndarray) -> np.ndarray:
                         fix="bake with --no-denoise", code="E-DENOISE") from e
 
 
+def describe() -> dict:
+    """What the manifest records about the denoiser."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        v = version("pyoidn")
+    except PackageNotFoundError:  # pragma: no cover
+        v = None
+    return {"filter": "OpenImageDenoise RTLightmap", "pyoidn": v,
+            "raw_kept": True, "trust_sigmas": [TRUST_FROM, TRUST_FULL],
+            "energy": "atlas, then chart sums of the raw bake (James-Stein shrinkage)"}
+
+
 def chart_labels(filled: np.ndarray) -> np.ndarray:
     """(H,W) int64 region id per texel, -1 where not filled: the 8-connected runs of filled
     texels (the charts: the atlas pads them apart). filled: (H,W) bool."""

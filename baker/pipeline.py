@@ -338,6 +338,10 @@ def bake(source=None, *, out: str | Path | None = None, write: bool = True,
                 a["variance"] = f"variance_{a['index']:02d}.exr"
             if raw:
                 a["raw"] = f"lightmap_{a['index']:02d}_raw.exr"
+        if raw:
+            from .denoise import describe
+
+            manifest["denoiser"] = describe()
         if rad is not None:
             manifest["stats"].update(rays=rad.rays, **rad.stats)
             manifest["warnings"] = manifest["warnings"] + rad.warnings

@@ -108,6 +108,8 @@ def test_bake_writes_the_raw_bake_beside_the_denoised_one(tmp_path):
     assert np.array_equal(read_exr(tmp_path / "d" / a["raw"]), plain.lightmaps[0])
     assert np.array_equal(read_exr(tmp_path / "d" / a["file"]), res.lightmaps[0])
     assert "raw" not in plain.manifest["atlases"][0] and plain.raw == []
+    assert res.manifest["denoiser"]["filter"].startswith("OpenImageDenoise")
+    assert "denoiser" not in plain.manifest
     # direct light under a point light: the denoised texels stay within 1 % of the raw ones
     tx = res.texels[0]
     inside = tx.valid & tx.center_inside
