@@ -69,6 +69,42 @@ def test_trace_matches_reference(bounces):
     assert ref.sum() > 0
 
 
+def test_direct_light_matches_reference_for_all_emitters_and_each_alone():
+    """FastPathIntegrator.direct (nee_rays + shadow rays) = PathIntegrator.direct, also for
+    the per-emitter views radiosity builds (one light, the world alone)."""
+    import copy
+
+    from baker.integrators.radiosity import _restricted
+
+    sc = cornell_with_everything()
+    atlas = build_atlas(sc)
+    sc = sc.with_lightmap_uvs(atlas.uvs, atlas.object_atlas)
+    tx = rasterize(sc, atlas, 0)
+    idx = np.arange(0, len(tx), max(1, len(tx) // 4000))
+    rng = np.random.default_rng(4)
+    pos, nrm, _ = sample_points(sc, atlas, tx.take(idx), rng.random((len(idx), 2)))
+    pts = SurfacePoints(pos.astype(np.float64), nrm.astype(np.float64),
+                        tx.geo_normal[idx].astype(np.float64))
+    u = rng.random((len(idx), 5))
+    acc = Accel(sc.positions, sc.triangles, threads=1)
+    ls, env = LightSampler(sc), Environment(sc)
+    ref_i, fast_i = PathIntegrator(sc, acc, ls, env), FastPathIntegrator(sc, acc, ls, env)
+    black = copy.copy(env)
+    black.black = True
+    no_lights = copy.copy(ls)
+    no_lights.count = 0
+    mask = np.zeros(ls.count, bool)
+    mask[2] = True  # the spot alone
+    for lights, world in ((ls, env), (_restricted(ls, mask), black), (no_lights, env)):
+        r = copy.copy(ref_i)
+        r.lights, r.env = lights, world
+        ref = r.direct(pts, u)
+        fast = fast_i.with_emitters(lights, world).direct(pts, u)
+        close = np.isclose(fast, ref, rtol=1e-6, atol=1e-9).all(axis=1)
+        assert close.mean() > 0.995 and ref.sum() > 0, close.mean()
+        assert np.isclose(fast.sum(), ref.sum(), rtol=2e-3)
+
+
 def test_light_sampling_matches_reference():
     from baker.integrators import kernels as K
 

@@ -21,7 +21,7 @@ bounce uv, roulette):
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from numba import njit
@@ -32,6 +32,39 @@ JIT = dict(nogil=True, cache=True, fastmath=False, error_model="numpy")
 
 
 # ----------------------------------------------------------------------------- tables
+
+
+def _f64(a, shape=None):
+    a = np.asarray(a, np.float64)
+    return np.ascontiguousarray(a.reshape(shape) if shape else a)
+
+
+def _i64(a):
+    return np.ascontiguousarray(np.asarray(a, np.int64))
+
+
+def _light_fields(lights) -> dict:
+    f, i = _f64, _i64
+    return dict(
+        l_kind=i(lights.kind), l_rad=f(lights.radiance, (-1, 3)), l_pos=f(lights.pos, (-1, 3)),
+        l_axis=f(lights.axis, (-1, 3)), l_ex=f(lights.ex, (-1, 3)), l_ey=f(lights.ey, (-1, 3)),
+        l_radius=f(lights.radius), l_cos_half=f(lights.cos_half),
+        l_smooth_inv=f(lights.smooth_inv), l_sx=f(lights.size_x), l_sy=f(lights.size_y),
+        l_disk=i(lights.disk), l_soft=i(lights.soft), l_area=f(lights.area),
+        l_pmf=f(lights.pmf), l_cdf=f(lights.cdf), entry_of_tri=i(lights.entry_of_triangle))
+
+
+def _env_fields(env) -> dict:
+    f = _f64
+    mode = 0 if env.black else (1 if env.image is None else 2)
+    if mode == 2:
+        d = env.dist
+        img, func, marg, cond = f(env.image), f(d.func), f(d.marginal_cdf), f(d.cond_cdf)
+    else:
+        img, func, marg, cond = np.zeros((1, 1, 3)), np.zeros((1, 1)), np.zeros(2), np.zeros((1, 2))
+    return dict(env_mode=mode, env_color=f(env.color), env_img=img, env_func=func,
+                env_marg=marg, env_cond=cond, env_to_map=f(env._to_map(np.eye(3))),
+                env_from_map=f(env._from_map(np.eye(3))))
 
 
 @dataclass
@@ -82,32 +115,12 @@ class Tables:
 
     @classmethod
     def build(cls, scene, accel, lights, env) -> "Tables":
-        f = lambda a, shape=None: np.ascontiguousarray(np.asarray(a, np.float64).reshape(shape) if shape else np.asarray(a, np.float64))
-        i = lambda a: np.ascontiguousarray(np.asarray(a, np.int64))
-        if env.black:
-            mode = 0
-        elif env.image is None:
-            mode = 1
-        else:
-            mode = 2
-        if mode == 2:
-            d = env.dist
-            img, func, marg, cond = f(env.image), f(d.func), f(d.marginal_cdf), f(d.cond_cdf)
-        else:
-            img, func, marg, cond = np.zeros((1, 1, 3)), np.zeros((1, 1)), np.zeros(2), np.zeros((1, 2))
-        to_map, from_map = f(env._to_map(np.eye(3))), f(env._from_map(np.eye(3)))
+        f, i = _f64, _i64
         texs = scene.textures
         off = np.cumsum([0] + [t.size for t in texs])[:-1] if texs else np.zeros(0)
         data = np.concatenate([np.asarray(t, np.float64).ravel() for t in texs]) if texs else np.zeros(1)
         return cls(
-            l_kind=i(lights.kind), l_rad=f(lights.radiance, (-1, 3)), l_pos=f(lights.pos, (-1, 3)),
-            l_axis=f(lights.axis, (-1, 3)), l_ex=f(lights.ex, (-1, 3)), l_ey=f(lights.ey, (-1, 3)),
-            l_radius=f(lights.radius), l_cos_half=f(lights.cos_half),
-            l_smooth_inv=f(lights.smooth_inv), l_sx=f(lights.size_x), l_sy=f(lights.size_y),
-            l_disk=i(lights.disk), l_soft=i(lights.soft), l_area=f(lights.area),
-            l_pmf=f(lights.pmf), l_cdf=f(lights.cdf), entry_of_tri=i(lights.entry_of_triangle),
-            env_mode=mode, env_color=f(env.color), env_img=img, env_func=func, env_marg=marg,
-            env_cond=cond, env_to_map=to_map, env_from_map=from_map,
+            **_light_fields(lights), **_env_fields(env),
             geo_n=f(accel.geo_normals), corner_n=f(scene.corner_normals),
             corner_uv=f(scene.corner_uvs), tri_mat=i(scene.tri_material),
             tri_emission=f(scene.triangle_emission()),
@@ -116,6 +129,10 @@ class Tables:
             tex_data=f(data), tex_off=i(off), tex_h=i([t.shape[0] for t in texs]),
             tex_w=i([t.shape[1] for t in texs]), extent=float(accel.extent),
         )
+
+    def with_emitters(self, lights, env) -> "Tables":
+        """These tables with other lights and world (the surfaces shared, not copied)."""
+        return replace(self, **_light_fields(lights), **_env_fields(env))
 
     def light_args(self):
         return (self.l_kind, self.l_rad, self.l_pos, self.l_axis, self.l_ex, self.l_ey,

@@ -15,6 +15,7 @@ All paths of a chunk advance together; Embree is called on whole arrays.
 
 from __future__ import annotations
 
+import copy
 import threading
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
@@ -268,6 +269,39 @@ class FastPathIntegrator(PathIntegrator):
 
         self.tables = Tables.build(scene, accel, lights, env)
         self.guide = None  # a guide.Guide: light paths to bright surfaces sampled directly too
+
+    def with_emitters(self, lights: LightSampler, env: Environment) -> "FastPathIntegrator":
+        """A view that sees only these lights and this world (radiosity's per-emitter terms)."""
+        v = copy.copy(self)
+        v.lights, v.env, v.guide = lights, env, None
+        v.tables = self.tables.with_emitters(lights, env)
+        return v
+
+    def direct(self, pts: SurfacePoints, u: np.ndarray) -> np.ndarray:
+        """`PathIntegrator.direct`, compiled: the light and world samples of `kernels.nee_rays`
+        (u[:, 0:5]), their shadow rays, the unblocked contributions summed. (M,3)."""
+        from . import kernels as K
+
+        m = len(u)
+        out = np.zeros((m, 3))
+        tb = self.tables
+        if not m or (self.lights.empty and tb.env_mode == 0):
+            return out
+        uu = np.zeros((m, max(u.shape[1], 5)))
+        uu[:, :u.shape[1]] = u
+        org = np.empty((2 * m, 3), np.float32)
+        dirs = np.empty((2 * m, 3), np.float32)
+        tmax = np.empty(2 * m, np.float32)
+        contrib = np.empty((2 * m, 3))
+        K.nee_rays(np.ascontiguousarray(pts.position, np.float64),
+                   np.ascontiguousarray(pts.normal, np.float64),
+                   np.ascontiguousarray(pts.geo_normal, np.float64), uu, tb.extent, np.ones(m),
+                   not self.lights.empty, *tb.light_args(), *tb.env_args(), org, dirs, tmax, contrib)
+        traced = tmax > 0
+        blocked = self.accel.occluded(org[traced], dirs[traced], tmax[traced])
+        self._count(int(traced.sum()))
+        K.nee_add(out, np.ones((m, 3)), np.arange(m), contrib, blocked, traced)
+        return out
 
     def _dims(self, settings: PathSettings) -> int:
         from .guide import DIMS

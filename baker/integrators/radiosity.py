@@ -385,6 +385,8 @@ def build_emitters(scene, lights, env, integ) -> list[_Emitter]:
     out = []
 
     def view(ls, world):
+        if hasattr(integ, "with_emitters"):  # the compiled integrator: its tables follow
+            return integ.with_emitters(ls, env if world else black)
         v = copy.copy(integ)
         v.lights, v.env = ls, (env if world else black)
         return v
