@@ -280,9 +280,9 @@ def bake(source=None, *, out: str | Path | None = None, write: bool = True,
 
             def points(t, jitter):
                 rows = idx[t]
-                pos, nrm = np.empty((len(t), 3)), np.empty((len(t), 3))
+                pos, nrm, bary = np.empty((len(t), 3)), np.empty((len(t), 3)), np.empty((len(t), 2))
                 jitter_points(tx_x[t], tx_y[t], tx_tri[t], np.ascontiguousarray(jitter, np.float64),
-                              corners, corner_pos, corner_nrm, geo_nrm, accel.extent, pos, nrm)
+                              corners, corner_pos, corner_nrm, geo_nrm, accel.extent, pos, nrm, bary)
                 moved = tx.moved[rows]
                 if moved.any():  # the leak guard's point: jittering would put it back inside
                     pos[moved] = tx.position[rows[moved]]

@@ -160,13 +160,14 @@ def test_jittered_texel_points_match_raster():
     idx = rng.integers(0, len(tx), 20000)
     jit = rng.random((len(idx), 2))
     jit[:50] = [0.0, 0.0]  # texel corners: often outside the triangle (border texels)
-    ref_p, ref_n, _ = sample_points(sc, atlas, tx.take(idx), jit)
+    ref_p, ref_n, ref_b = sample_points(sc, atlas, tx.take(idx), jit)
     acc = Accel(sc.positions, sc.triangles)
-    pos, nrm = np.empty((len(idx), 3)), np.empty((len(idx), 3))
+    pos, nrm, bary = np.empty((len(idx), 3)), np.empty((len(idx), 3)), np.empty((len(idx), 2))
     jitter_points(tx.x[idx], tx.y[idx], tx.triangle[idx].astype(np.int64), jit, _texel_corners(atlas, 0),
                   sc.positions[sc.triangles].astype(np.float64), sc.corner_normals.astype(np.float64),
-                  acc.geo_normals.astype(np.float64), acc.extent, pos, nrm)
+                  acc.geo_normals.astype(np.float64), acc.extent, pos, nrm, bary)
     assert np.allclose(pos, ref_p, atol=1e-5) and np.allclose(nrm, ref_n, atol=1e-5)
+    assert np.allclose(bary, ref_b, atol=1e-5)
 
 
 def test_sobol_rotation_matches_the_sampler():

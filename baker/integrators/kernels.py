@@ -736,20 +736,21 @@ INSET = 8.0  # as baker.accel.INSET
 
 
 @njit(**JIT)
-def jitter_points(x, y, tri, jit, q, P, N, G, extent, pos, nrm):
+def jitter_points(x, y, tri, jit, q, P, N, G, extent, pos, nrm, bary):
     """Points inside texels (x[i] + jit[i,0], y[i] + jit[i,1]) in image coordinates, mapped into
     triangle tri[i] (nearest point in UV space when outside), as raster.sample_points does.
 
     q (T,3,2) image coordinates of triangle corners in this atlas; P (T,3,3) corner positions;
     N (T,3,3) corner normals; G (T,3) geometric normals (used where the normal vanishes);
     extent: the scene's size (for the inset).
-    Writes pos (M,3) and nrm (M,3), float64."""
+    Writes pos (M,3), nrm (M,3) and bary (M,2) = (b1, b2) of the point before the inset,
+    float64."""
     m = x.shape[0]
+    b = np.empty(3)
     for i in range(m):
         t = tri[i]
         px = x[i] + jit[i, 0]
         py = y[i] + jit[i, 1]
-        b = np.empty(3)
         ax, ay = q[t, 0, 0], q[t, 0, 1]
         bx, by = q[t, 1, 0], q[t, 1, 1]
         cx, cy = q[t, 2, 0], q[t, 2, 1]
@@ -776,6 +777,7 @@ def jitter_points(x, y, tri, jit, q, P, N, G, extent, pos, nrm):
                     b[0] = b[1] = b[2] = 0.0
                     b[e] = 1.0 - u
                     b[f] += u
+        bary[i, 0], bary[i, 1] = b[1], b[2]
         for c in range(3):
             pos[i, c] = b[0] * P[t, 0, c] + b[1] * P[t, 1, c] + b[2] * P[t, 2, c]
             nrm[i, c] = b[0] * N[t, 0, c] + b[1] * N[t, 1, c] + b[2] * N[t, 2, c]

@@ -68,7 +68,6 @@ from __future__ import annotations
 import copy
 import time
 from dataclasses import dataclass, field
-from types import SimpleNamespace
 from typing import Callable
 
 import numpy as np
@@ -76,9 +75,9 @@ import scipy.sparse as sp
 
 from ..errors import Cancelled, SettingsError
 from ..film import Film
-from ..sampling import TexelSampler, power_heuristic, sample_cosine_hemisphere, sample_triangle, to_world
+from ..sampling import TexelSampler, power_heuristic, sample_triangle
 from ..shading import interpolate, shading_normal
-from .path import SurfacePoints
+from .path import FastPathIntegrator, SurfacePoints
 
 LUMA = np.array([0.2126, 0.7152, 0.0722])
 SOLVERS = ("jacobi", "gauss-seidel", "progressive")
@@ -439,7 +438,10 @@ class RadiosityIntegrator:
                 self.emitter_of_material[e.material] = i
         self.has_emissive_tris = bool(mats)
         self.emission = scene.triangle_emission().astype(np.float64)
-        self.geo = accel.geo_normals.astype(np.float64)
+        self.geo = np.ascontiguousarray(accel.geo_normals, np.float64)
+        self.corner_pos = np.ascontiguousarray(scene.positions[scene.triangles], np.float64)
+        self.corner_nrm = np.ascontiguousarray(scene.corner_normals, np.float64)
+        self._corner_cache: dict[int, np.ndarray] = {}
         self.tri_area = _tri_areas(scene)
         self._texel_sources()
 
@@ -534,7 +536,7 @@ class RadiosityIntegrator:
         back = ~tex & (fbk >= 2 * self.scene.num_triangles)  # the back of a texel
         texel = np.where(tex, src, np.where(back, fbk - 2 * self.scene.num_triangles, 0))
         if (tex | back).any():
-            from ..raster import sample_points
+            from .kernels import jitter_points
 
             ii = np.flatnonzero(tex | back)
             s = texel[ii]
@@ -542,12 +544,12 @@ class RadiosityIntegrator:
                 jj = ii[self.t_atlas[s] == a]
                 rows = self.t_row[texel[jj]]
                 tx = self.texel_sets[int(a)]
-                view = SimpleNamespace(triangle=tx.triangle[rows], atlas=int(a),
-                                       x=(tx.pixel[rows] % tx.width).astype(np.int64),
-                                       y=(tx.pixel[rows] // tx.width).astype(np.int64))
-                p, n, b = sample_points(self.scene, self.atlas, view, u[jj])
-                p = np.asarray(p, np.float64)
-                b = np.asarray(b, np.float64)
+                p, n, b = np.empty((jj.size, 3)), np.empty((jj.size, 3)), np.empty((jj.size, 2))
+                jitter_points((tx.pixel[rows] % tx.width).astype(np.int64),
+                              (tx.pixel[rows] // tx.width).astype(np.int64),
+                              tx.triangle[rows].astype(np.int64), np.ascontiguousarray(u[jj], np.float64),
+                              self._corners(int(a)), self.corner_pos, self.corner_nrm, self.geo,
+                              self.accel.extent, p, n, b)
                 moved = tx.moved[rows]
                 if moved.any():
                     p[moved] = tx.position[rows[moved]]
@@ -570,6 +572,15 @@ class RadiosityIntegrator:
             pos[fb], ns[fb], ng[fb], tri[fb], bary[fb] = pos[fb], n, g, t, b
         return SurfacePoints(pos, ns, ng), tri, bary
 
+    def _corners(self, a: int) -> np.ndarray:
+        """(T,3,2) float64 image coordinates of every triangle's corners in atlas ``a``."""
+        if a not in self._corner_cache:
+            from ..raster import _texel_coords
+
+            self._corner_cache[a] = np.ascontiguousarray(
+                _texel_coords(self.atlas, a, np.arange(self.scene.num_triangles)), np.float64)
+        return self._corner_cache[a]
+
     def _sampler(self, keys: np.ndarray) -> TexelSampler:
         return TexelSampler(keys, int(self.cfg.samples), DIMS, int(self.cfg.seed))
 
@@ -581,13 +592,22 @@ class RadiosityIntegrator:
         R = int(self.cfg.samples)
         local = np.repeat(np.arange(lo, hi), R)
         s = np.tile(np.arange(R), hi - lo)
-        u = sampler.get(local, s, 0, DIMS)
+        u = FastPathIntegrator._uniforms(sampler, local, s, 0, DIMS)  # compiled where it can
         return local + src_offset, u
 
     def _cosine(self, pts: SurfacePoints, u: np.ndarray):
-        wi = to_world(sample_cosine_hemisphere(u), pts.normal)
-        above = np.einsum("ij,ij->i", wi, pts.geo_normal) > 0
-        org = self.accel.offset_origins(pts.position, pts.geo_normal, wi)
+        """Cosine rays at u (M,2) from ``pts``, traced: (wi, above, tri, t, bary)."""
+        from .kernels import bounce_rays
+
+        m = len(u)
+        uu = np.zeros((m, 7))
+        uu[:, 5:7] = u  # the kernel reads a path vertex's bounce dimensions
+        org, wi = np.empty((m, 3), np.float32), np.empty((m, 3))
+        pdf, above = np.empty(m), np.empty(m, np.bool_)
+        bounce_rays(np.ascontiguousarray(pts.position, np.float64),
+                    np.ascontiguousarray(pts.normal, np.float64),
+                    np.ascontiguousarray(pts.geo_normal, np.float64), uu, self.accel.extent,
+                    org, wi, pdf, above)
         tri, t, hu, hv = self.accel.intersect(org, wi)
         return wi, above, tri.astype(np.int64), t, np.column_stack([hu, hv]).astype(np.float64)
 
