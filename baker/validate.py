@@ -37,6 +37,10 @@ through the scene's view transform (the Cornell box: AgX, display sRGB) with Ope
 Blender's config; CIEDE2000 maps (colour-science, sRGB display -> CIE Lab, D65) and FLIP
 maps (flip-evaluator, LDR), with means and percentiles.
 
+Denoised bakes (the default; the manifest names the raw lightmap beside the denoised one):
+bias, RMSE, alignment and the cameras judge the denoised lightmap, the one that ships; the
+Z-test and the dispersion check judge the raw one, whose noise the saved variance describes.
+
 Besides those, two structural checks. Alignment: a matched filter for a sub-texel offset
 (the residual b - c correlated with Cycles' lighting gradient along x and y, t-tested per
 object, Sidak-corrected): a lightmap moved by one texel, or smeared along the gradient, fails
@@ -47,7 +51,9 @@ Default thresholds, measured on the bundled Cornell box at default settings (64 
 ``FAIL_BIAS`` 2 % per object and atlas (measured: within 0.9 %); ``FAIL_RMSE`` 75 % (measured
 31-49 %: at 64 samples the bake's noise is heavy-tailed -- paths that reach the ceiling next
 to the light -- so the RMSE only catches gross errors; bias, Z, alignment and dispersion catch
-the subtle ones); ``FAIL_Z`` 0.5 % of texels failing the Z-test, judged only when the bake
+the subtle ones); ``FAIL_RMSE_DENOISED`` 25 % for denoised bakes (measured 2.5 % on the Cornell
+box, 9 % in blend_files/room_door_ajar.blend, both against 4096+ spp references); ``FAIL_Z``
+0.5 % of texels failing the Z-test, judged only when the bake
 saved its variance (measured 0.07 %; with the estimate, 1.4 %, so it is then reported, not
 judged); ``FAIL_DELTA_E`` mean CIEDE2000 3.0 per camera (measured 1.7). The camera reference
 is denoised (OpenImageDenoise): at 128 spp two undenoised Cycles renders differ by a mean
@@ -82,7 +88,7 @@ SMOOTH = 5  # variance smoothing window (texels)
 WORST = 12
 FAIL_BIAS = 0.02
 FAIL_RMSE = 0.75
-FAIL_RMSE_DENOISED = 0.10  # the limit for denoised bakes (measured 2.4-3.2 % on the Cornell box)
+FAIL_RMSE_DENOISED = 0.25  # denoised bakes: Cornell box 2.5 %, the room lit through a door 9 %
 FAIL_Z = 0.005
 FAIL_DELTA_E = 3.0
 DISPERSION_MIN = 0.6  # mean z^2 below this (bake variance known): the lightmap is too smooth
