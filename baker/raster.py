@@ -311,19 +311,27 @@ def _empty(index, W, H) -> Texels:
                   np.zeros(0, bool), np.zeros(0, bool), np.zeros(0, np.float32))
 
 
-def sample_points(scene, atlas, texels: Texels, jitter: np.ndarray):
-    """Points inside each texel's square, mapped into its triangle.
+# The texel's footprint: sample points are jittered over the central FOOTPRINT x FOOTPRINT of the
+# texel square. Cycles' bake jitters over the central half (measured: across a hard sun shadow
+# edge, a full-texel box put baker's edge texels 14 % of the lit level off Cycles' (RMS), half
+# a texel 1.3 %, 0.7 and 0.3 of a texel 7.6 % and 16 %), and a texel stores what Cycles' bake gives.
+FOOTPRINT = 0.5
 
-    jitter: (N, 2) in [0, 1)^2, the point ``(x + jx, y + jy)`` in image coordinates (row 0
-    at the top; (0.5, 0.5) is the centre). Barycentrics are clamped into the texel's
-    triangle (nearest point in UV space).
+
+def sample_points(scene, atlas, texels: Texels, jitter: np.ndarray):
+    """Points inside each texel's footprint, mapped into its triangle.
+
+    jitter: (N, 2) in [0, 1)^2, the point ``(x + 0.5 + FOOTPRINT (jx - 0.5), y + ...)`` in image
+    coordinates (row 0 at the top; jitter (0.5, 0.5) is the centre). Barycentrics are clamped
+    into the texel's triangle (nearest point in UV space).
     Returns (position (N,3) float32, unit shading normal (N,3) float32, bary (N,2) float32).
     With jitter (0.5, 0.5) this reproduces `rasterize`'s sample points.
     """
     jitter = np.asarray(jitter, np.float64).reshape(-1, 2)
     tri = texels.triangle.astype(np.int64)
     q = _texel_coords(atlas, texels.atlas, tri)
-    p = np.stack([texels.x + jitter[:, 0], texels.y + jitter[:, 1]], 1)
+    j = 0.5 + FOOTPRINT * (jitter - 0.5)
+    p = np.stack([texels.x + j[:, 0], texels.y + j[:, 1]], 1)
     A, B, C, sgn, _, area2 = _edges(q)
     b3 = sgn[:, None] * (A * p[:, :1] + B * p[:, 1:] + C) / np.maximum(area2, 1e-300)[:, None]
     out = (b3 < 0).any(1)

@@ -733,12 +733,14 @@ def bounce_resolve(alive, u, org, dirs, pdf_bsdf, above, tri, t, hu, hv, radianc
 
 
 INSET = 8.0  # as baker.accel.INSET
+FOOTPRINT = 0.5  # as baker.raster.FOOTPRINT
 
 
 @njit(**JIT)
 def jitter_points(x, y, tri, jit, q, P, N, G, extent, pos, nrm, bary):
-    """Points inside texels (x[i] + jit[i,0], y[i] + jit[i,1]) in image coordinates, mapped into
-    triangle tri[i] (nearest point in UV space when outside), as raster.sample_points does.
+    """Points inside texels' footprints (x[i] + 0.5 + FOOTPRINT (jit[i,0] - 0.5), ...) in image
+    coordinates, mapped into triangle tri[i] (nearest point in UV space when outside), as
+    raster.sample_points does.
 
     q (T,3,2) image coordinates of triangle corners in this atlas; P (T,3,3) corner positions;
     N (T,3,3) corner normals; G (T,3) geometric normals (used where the normal vanishes);
@@ -749,8 +751,8 @@ def jitter_points(x, y, tri, jit, q, P, N, G, extent, pos, nrm, bary):
     b = np.empty(3)
     for i in range(m):
         t = tri[i]
-        px = x[i] + jit[i, 0]
-        py = y[i] + jit[i, 1]
+        px = x[i] + 0.5 + FOOTPRINT * (jit[i, 0] - 0.5)
+        py = y[i] + 0.5 + FOOTPRINT * (jit[i, 1] - 0.5)
         ax, ay = q[t, 0, 0], q[t, 0, 1]
         bx, by = q[t, 1, 0], q[t, 1, 1]
         cx, cy = q[t, 2, 0], q[t, 2, 1]
