@@ -3,8 +3,9 @@ Diffuse bake of the same UVs (tests/fixtures/cornell_reference.npz: 4 seeds x 20
 scripts/make_cornell_reference.py), over the texels the validator compares: |bias| < 1 % and a
 relative RMSE (corrected for the reference's own noise) < 3 %.
 
-Measured (four bake seeds): RMSE 2.4-2.6 %, bias -0.1..-0.2 %; the raw bake beside the
-denoised one: RMSE 20 %, and its per-texel Z-test passes.
+Measured: RMSE 2.38 %, bias +0.02 % (with the full-texel footprint baker had before, 2.4-2.6 %
+over four seeds); the raw bake beside the denoised one: RMSE 20 %, and its per-texel Z-test
+passes.
 """
 
 import hashlib
@@ -75,7 +76,7 @@ def test_raw_bake_is_unbiased_texel_by_texel(compared):
 @pytest.mark.cycles  # slow: a radiosity bake at default settings takes about 40 s on 2 cores
 def test_default_cornell_radiosity_matches_converged_cycles_and_the_path_tracer(compared, tmp_path):
     """Issue 5's acceptance: radiosity (64 rays per texel, denoised) within 1 % bias and 3 %
-    RMSE of the converged Cycles bake (measured +0.3 %, 2.3 %; per object +0.1..+0.7 %), and
+    RMSE of the converged Cycles bake (measured +0.06 %, 2.4 %; per object -0.1..+0.2 %), and
     within 1 % of the path tracer over the atlas (per object 1.5 %); relighting it."""
     t0 = time.perf_counter()
     rad, m = _compare(tmp_path / "rad", method="radiosity")
