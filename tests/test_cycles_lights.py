@@ -150,3 +150,26 @@ def test_area_spread_is_refused(tmp_path):
     with pytest.raises(InputError) as e:
         baker.bake(src, out=tmp_path / "out", samples=4, bounces=0, texels_per_unit=8)
     assert e.value.code == "E-AREA-SPREAD" and "L_area" in str(e.value)
+
+
+def test_texel_footprint_matches_cycles_at_a_hard_shadow_edge(tmp_path):
+    """A texel averages what Cycles' bake averages (the central half of the texel square,
+    `baker.raster.FOOTPRINT`): along the floating cube's hard sun shadow (angle 0, 48 texels
+    per metre), the texels the edge crosses agree with Cycles to a few per cent of the lit
+    level (measured 1.3 % RMS; a full-texel footprint gives 14 %)."""
+    C.receiver(bpy)
+    C.add_light(bpy, "SUN", (0, 0, 3), rotation=(0.5, 0, 0.3), energy=2, angle=0.0)
+    src = C.save(bpy, tmp_path / "sun_edge.blend")
+    res = baker.bake(src, out=tmp_path / "out", samples=256, bounces=0, texels_per_unit=48,
+                     seed=0, denoise=False)
+    ref = bake_diffuse(tmp_path / "out" / "lightmapped.blend", res.atlas.sizes, direct=True,
+                       indirect=False, samples=512, seed=1)
+    tx = res.texels[0]
+    names = [o.name for o in res.scene.objects]
+    floor = C.compared_texels(res) & (res.scene.tri_object[tx.triangle] == names.index("Floor"))
+    b, c = C.texel_values(res, ref)
+    lit = np.percentile(c[floor], 90)
+    edge = floor & (((c > 0.02 * lit) & (c < 0.98 * lit)) | ((b > 0.02 * lit) & (b < 0.98 * lit)))
+    assert edge.sum() > 40, edge.sum()
+    rms = float(np.sqrt(np.mean((b[edge] - c[edge]) ** 2)) / lit)
+    assert rms < 0.05, f"edge texels {rms:.3f} of the lit level off Cycles ({edge.sum()} texels)"
