@@ -95,13 +95,6 @@ def test_default_cornell_radiosity_matches_converged_cycles_and_the_path_tracer(
             assert abs(ratio) < 0.015, (name, ratio)
     # relighting: the light doubled doubles every texel (the denoiser is scale-equivariant),
     # in under 5 % of the bake's time
-    from baker.io import read_exr
-    from baker.relight import relight
+    from test_radiosity import assert_light_doubled
 
-    t0 = time.perf_counter()
-    relight(tmp_path / "rad", {"light": 2.0}, out=tmp_path / "rad2")
-    relight_s = time.perf_counter() - t0
-    assert relight_s < 0.05 * bake_s, (relight_s, bake_s)
-    a, b = read_exr(tmp_path / "rad" / "lightmap_00.exr"), read_exr(tmp_path / "rad2" / "lightmap_00.exr")
-    lit = a > 1e-6
-    assert np.allclose(b[lit] / a[lit], 2.0, rtol=1e-3)
+    assert_light_doubled(tmp_path / "rad", tmp_path / "rad2", bake_s, share=0.05)

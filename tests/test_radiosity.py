@@ -311,14 +311,20 @@ def test_cornell_radiosity_matches_the_path_tracer(tmp_path):
     assert len(stats) >= 7, stats
     for name, (bias, rmse, n) in stats.items():
         assert abs(bias) < 0.01, f"{name}: bias {bias:+.4f} over {n} texels (rel. RMSE {rmse:.3f})"
-    t0 = time.perf_counter()
-    relight(tmp_path / "r", {"light": 2.0}, out=tmp_path / "r2")
-    relight_s = time.perf_counter() - t0
     # a 7 s bake: relighting's fixed costs (denoise, files) make it 5 %; the default-density
     # bake of tests/test_cornell_reference.py holds the issue's < 5 % (2 %)
-    assert relight_s < 0.1 * bake_s, (relight_s, bake_s)
+    assert_light_doubled(tmp_path / "r", tmp_path / "r2", bake_s, share=0.1)
+
+
+def assert_light_doubled(folder, out, bake_s: float, share: float) -> None:
+    """Relight the radiosity bake in ``folder`` with its "light" doubled into ``out``: every lit
+    texel doubles (to 1e-3), in under ``share`` of the bake's ``bake_s`` seconds."""
     from baker.io import read_exr
 
-    a, b = read_exr(tmp_path / "r" / "lightmap_00.exr"), read_exr(tmp_path / "r2" / "lightmap_00.exr")
+    t0 = time.perf_counter()
+    relight(folder, {"light": 2.0}, out=out)
+    relight_s = time.perf_counter() - t0
+    assert relight_s < share * bake_s, (relight_s, bake_s)
+    a, b = read_exr(folder / "lightmap_00.exr"), read_exr(out / "lightmap_00.exr")
     lit = a > 1e-6
     assert np.allclose(b[lit] / a[lit], 2.0, rtol=1e-3)
