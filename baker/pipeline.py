@@ -265,29 +265,21 @@ def bake(source=None, *, out: str | Path | None = None, write: bool = True,
             variances = [None] * len(images)
         ps = PathSettings(samples=cfg.samples, bounces=cfg.bounces, seed=cfg.seed,
                           adaptive_error=cfg.adaptive_error, min_samples=cfg.min_samples)
-        from .integrators.kernels import jitter_points
+        from .raster import TexelJitter
 
-        corner_pos = np.ascontiguousarray(scene.positions[scene.triangles], np.float64)
-        corner_nrm = np.ascontiguousarray(scene.corner_normals, np.float64)
-        geo_nrm = np.ascontiguousarray(accel.geo_normals, np.float64)
+        jitter = TexelJitter(scene, atlas, accel.geo_normals, accel.extent)
+
         def texel_points(i, tx, every=False):
             """rows (N,), keys (N,) and points(t, jitter) -> SurfacePoints for atlas i's valid
             texels (every: all of them, the leak guard's invalid ones too)."""
             idx = np.arange(len(tx)) if every else np.flatnonzero(tx.valid)
             keys = (np.int64(i) << np.int64(32)) + tx.pixel[idx].astype(np.int64)
-            corners = _texel_corners(atlas, i)  # the triangles in this atlas's image coordinates
-            tx_x, tx_y, tx_tri = tx.x[idx], tx.y[idx], tx.triangle[idx].astype(np.int64)
 
-            def points(t, jitter):
+            def points(t, jit):
                 rows = idx[t]
-                pos, nrm, bary = np.empty((len(t), 3)), np.empty((len(t), 3)), np.empty((len(t), 2))
-                jitter_points(tx_x[t], tx_y[t], tx_tri[t], np.ascontiguousarray(jitter, np.float64),
-                              corners, corner_pos, corner_nrm, geo_nrm, accel.extent, pos, nrm, bary)
-                moved = tx.moved[rows]
-                if moved.any():  # the leak guard's point: jittering would put it back inside
-                    pos[moved] = tx.position[rows[moved]]
+                pos, nrm, _ = jitter.points(tx, rows, jit)
                 ng = tx.geo_normal[rows].astype(np.float64)
-                return SurfacePoints(pos, nrm, ng, tx_tri[t])
+                return SurfacePoints(pos, nrm, ng, tx.triangle[rows].astype(np.int64))
 
             return idx, keys, points
 
@@ -415,14 +407,6 @@ def preflight(scene: Scene, atlas, cfg: BakeSettings) -> dict:
                             fix="lower --samples or --texels-per-unit, or raise --max-seconds")
     return {"memory_bytes": int(memory), "seconds": round(seconds, 1), "rays": int(rays),
             "texels": int(texels)}
-
-
-def _texel_corners(atlas, index: int) -> np.ndarray:
-    """(T,3,2) float64 image coordinates (x right, y down, row 0 at the top) of every
-    triangle's corners in atlas ``index`` (the convention of raster.sample_points)."""
-    from .raster import _texel_coords
-
-    return np.ascontiguousarray(_texel_coords(atlas, index, np.arange(len(atlas.uvs))))
 
 
 def _manifest(source, scene, atlas, cfg, env, seconds, rays, texels, warnings) -> dict:

@@ -342,6 +342,45 @@ def sample_points(scene, atlas, texels: Texels, jitter: np.ndarray):
     return pos, nrm, b3[:, 1:].astype(np.float32)
 
 
+class TexelJitter:
+    """Jittered sample points on the texels of a scene's atlases, compiled
+    (`kernels.jitter_points`, the same map as `sample_points`); the leak guard's moved points
+    are kept where they are (jittering would put them back inside the geometry). The path
+    tracer's and radiosity's texel points."""
+
+    def __init__(self, scene, atlas, geo_normals: np.ndarray, extent: float):
+        self.atlas = atlas
+        self.corner_pos = np.ascontiguousarray(scene.positions[scene.triangles], np.float64)
+        self.corner_nrm = np.ascontiguousarray(scene.corner_normals, np.float64)
+        self.geo = np.ascontiguousarray(geo_normals, np.float64)
+        self.extent = float(extent)
+        self._corners: dict[int, np.ndarray] = {}
+
+    def corners(self, index: int) -> np.ndarray:
+        """(T,3,2) float64 image coordinates of every triangle's corners in atlas ``index``."""
+        if index not in self._corners:
+            tris = np.arange(len(self.atlas.uvs))
+            self._corners[index] = np.ascontiguousarray(_texel_coords(self.atlas, index, tris),
+                                                        np.float64)
+        return self._corners[index]
+
+    def points(self, texels: Texels, rows: np.ndarray, jitter: np.ndarray):
+        """(position (M,3), shading normal (M,3), bary (M,2)) float64 of texels ``rows`` at
+        jitter (M,2) in [0,1)^2 (the footprint's coordinates, as `sample_points`)."""
+        from .integrators.kernels import jitter_points
+
+        m = len(rows)
+        pos, nrm, bary = np.empty((m, 3)), np.empty((m, 3)), np.empty((m, 2))
+        pix = texels.pixel[rows].astype(np.int64)  # not texels.x: that is every texel's
+        jitter_points(pix % texels.width, pix // texels.width, texels.triangle[rows].astype(np.int64),
+                      np.ascontiguousarray(jitter, np.float64), self.corners(texels.atlas),
+                      self.corner_pos, self.corner_nrm, self.geo, self.extent, pos, nrm, bary)
+        moved = texels.moved[rows]
+        if moved.any():
+            pos[moved] = texels.position[rows[moved]]
+        return pos, nrm, bary
+
+
 # ----------------------------------------------------------------------------- leak guard
 
 TANGENT_RAYS = 8

@@ -150,8 +150,8 @@ def test_environment_matches_reference():
 
 
 def test_jittered_texel_points_match_raster():
-    from baker.integrators.kernels import jitter_points
-    from baker.pipeline import _texel_corners
+    """raster.TexelJitter (kernels.jitter_points) = raster.sample_points."""
+    from baker.raster import TexelJitter
 
     sc = cornell_with_everything()
     atlas = build_atlas(sc)
@@ -162,10 +162,7 @@ def test_jittered_texel_points_match_raster():
     jit[:50] = [0.0, 0.0]  # texel corners: often outside the triangle (border texels)
     ref_p, ref_n, ref_b = sample_points(sc, atlas, tx.take(idx), jit)
     acc = Accel(sc.positions, sc.triangles)
-    pos, nrm, bary = np.empty((len(idx), 3)), np.empty((len(idx), 3)), np.empty((len(idx), 2))
-    jitter_points(tx.x[idx], tx.y[idx], tx.triangle[idx].astype(np.int64), jit, _texel_corners(atlas, 0),
-                  sc.positions[sc.triangles].astype(np.float64), sc.corner_normals.astype(np.float64),
-                  acc.geo_normals.astype(np.float64), acc.extent, pos, nrm, bary)
+    pos, nrm, bary = TexelJitter(sc, atlas, acc.geo_normals, acc.extent).points(tx, idx, jit)
     assert np.allclose(pos, ref_p, atol=1e-5) and np.allclose(nrm, ref_n, atol=1e-5)
     assert np.allclose(bary, ref_b, atol=1e-5)
 

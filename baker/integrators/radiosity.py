@@ -75,6 +75,7 @@ import scipy.sparse as sp
 
 from ..errors import Cancelled, SettingsError
 from ..film import Film
+from ..raster import TexelJitter
 from ..sampling import TexelSampler, power_heuristic, sample_triangle
 from ..shading import interpolate, shading_normal
 from .path import FastPathIntegrator, SurfacePoints
@@ -438,10 +439,8 @@ class RadiosityIntegrator:
                 self.emitter_of_material[e.material] = i
         self.has_emissive_tris = bool(mats)
         self.emission = scene.triangle_emission().astype(np.float64)
-        self.geo = np.ascontiguousarray(accel.geo_normals, np.float64)
-        self.corner_pos = np.ascontiguousarray(scene.positions[scene.triangles], np.float64)
-        self.corner_nrm = np.ascontiguousarray(scene.corner_normals, np.float64)
-        self._corner_cache: dict[int, np.ndarray] = {}
+        self.geo = accel.geo_normals.astype(np.float64)
+        self.jitter = TexelJitter(scene, atlas, accel.geo_normals, accel.extent)
         self.tri_area = _tri_areas(scene)
         self._texel_sources()
 
@@ -536,23 +535,13 @@ class RadiosityIntegrator:
         back = ~tex & (fbk >= 2 * self.scene.num_triangles)  # the back of a texel
         texel = np.where(tex, src, np.where(back, fbk - 2 * self.scene.num_triangles, 0))
         if (tex | back).any():
-            from .kernels import jitter_points
-
             ii = np.flatnonzero(tex | back)
             s = texel[ii]
             for a in np.unique(self.t_atlas[s]):
                 jj = ii[self.t_atlas[s] == a]
                 rows = self.t_row[texel[jj]]
                 tx = self.texel_sets[int(a)]
-                p, n, b = np.empty((jj.size, 3)), np.empty((jj.size, 3)), np.empty((jj.size, 2))
-                jitter_points((tx.pixel[rows] % tx.width).astype(np.int64),
-                              (tx.pixel[rows] // tx.width).astype(np.int64),
-                              tx.triangle[rows].astype(np.int64), np.ascontiguousarray(u[jj], np.float64),
-                              self._corners(int(a)), self.corner_pos, self.corner_nrm, self.geo,
-                              self.accel.extent, p, n, b)
-                moved = tx.moved[rows]
-                if moved.any():
-                    p[moved] = tx.position[rows[moved]]
+                p, n, b = self.jitter.points(tx, rows, u[jj])
                 pos[jj], ns[jj], bary[jj] = p, n, b
                 ng[jj] = tx.geo_normal[rows]
                 tri[jj] = tx.triangle[rows]
@@ -571,15 +560,6 @@ class RadiosityIntegrator:
             n = np.where((np.einsum("ij,ij->i", n, g) < 0)[:, None], -n, n)
             pos[fb], ns[fb], ng[fb], tri[fb], bary[fb] = pos[fb], n, g, t, b
         return SurfacePoints(pos, ns, ng), tri, bary
-
-    def _corners(self, a: int) -> np.ndarray:
-        """(T,3,2) float64 image coordinates of every triangle's corners in atlas ``a``."""
-        if a not in self._corner_cache:
-            from ..raster import _texel_coords
-
-            self._corner_cache[a] = np.ascontiguousarray(
-                _texel_coords(self.atlas, a, np.arange(self.scene.num_triangles)), np.float64)
-        return self._corner_cache[a]
 
     def _sampler(self, keys: np.ndarray) -> TexelSampler:
         return TexelSampler(keys, int(self.cfg.samples), DIMS, int(self.cfg.seed))
