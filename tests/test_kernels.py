@@ -96,9 +96,7 @@ def test_direct_light_matches_reference_for_all_emitters_and_each_alone():
     mask = np.zeros(ls.count, bool)
     mask[2] = True  # the spot alone
     for lights, world in ((ls, env), (_restricted(ls, mask), black), (no_lights, env)):
-        r = copy.copy(ref_i)
-        r.lights, r.env = lights, world
-        ref = r.direct(pts, u)
+        ref = ref_i.with_emitters(lights, world).direct(pts, u)
         fast = fast_i.with_emitters(lights, world).direct(pts, u)
         close = np.isclose(fast, ref, rtol=1e-6, atol=1e-9).all(axis=1)
         assert close.mean() > 0.995 and ref.sum() > 0, close.mean()

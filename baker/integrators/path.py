@@ -72,6 +72,12 @@ class PathIntegrator:
         self.rays = 0
         self._lock = threading.Lock()
 
+    def with_emitters(self, lights: LightSampler, env: Environment) -> "PathIntegrator":
+        """A view that sees only these lights and this world (radiosity's per-emitter terms)."""
+        v = copy.copy(self)
+        v.lights, v.env = lights, env
+        return v
+
     def _count(self, n: int) -> None:
         with self._lock:
             self.rays += n
@@ -271,9 +277,8 @@ class FastPathIntegrator(PathIntegrator):
         self.guide = None  # a guide.Guide: light paths to bright surfaces sampled directly too
 
     def with_emitters(self, lights: LightSampler, env: Environment) -> "FastPathIntegrator":
-        """A view that sees only these lights and this world (radiosity's per-emitter terms)."""
-        v = copy.copy(self)
-        v.lights, v.env, v.guide = lights, env, None
+        v = super().with_emitters(lights, env)
+        v.guide = None
         v.tables = self.tables.with_emitters(lights, env)
         return v
 

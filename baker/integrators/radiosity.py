@@ -385,11 +385,7 @@ def build_emitters(scene, lights, env, integ) -> list[_Emitter]:
     out = []
 
     def view(ls, world):
-        if hasattr(integ, "with_emitters"):  # the compiled integrator: its tables follow
-            return integ.with_emitters(ls, env if world else black)
-        v = copy.copy(integ)
-        v.lights, v.env = ls, (env if world else black)
-        return v
+        return integ.with_emitters(ls, env if world else black)
 
     for i in range(lights.num_analytic):
         mask = np.zeros(lights.count, bool)
