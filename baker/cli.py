@@ -42,9 +42,10 @@ def _parser() -> argparse.ArgumentParser:
                         "(--samples is then the maximum)")
     b.add_argument("--min-samples", type=int, default=16,
                    help="samples every texel gets before adaptive sampling judges it (default 16)")
-    b.add_argument("--guide-depth", type=int, default=2,
+    b.add_argument("--guide-depth", type=int, default=0,
                    help="path vertices whose bounce may aim straight at bright surfaces, the "
-                        "fireflies' source (default 2; 0 = plain cosine bounces)")
+                        "fireflies' source (default 0: plain cosine bounces; try 2 where a light "
+                        "sits next to a surface)")
     b.add_argument("--no-denoise", dest="denoise", action="store_false",
                    help="write the raw Monte Carlo lightmap (by default OpenImageDenoise's lightmap "
                         "filter cleans it, energy kept per chart, and the raw one is kept beside it)")

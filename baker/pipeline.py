@@ -54,7 +54,9 @@ class BakeSettings:
     tolerance: float = 1e-4  # radiosity: relative residual at which the solver stops
     memory_limit: float = 2e9  # radiosity: bytes for the transport; above it, matrix-free
     patch_size: int = 0  # radiosity: texel block side of a patch (0: automatic)
-    guide_depth: int = 2  # path: vertices (from the texel) whose bounce may aim at bright surfaces; 0: off
+    guide_depth: int = 0  # path: vertices (from the texel) whose bounce may aim at bright surfaces; 0: off
+    # (off by default: measured at equal samples it makes the room's and the props' bakes noisier
+    #  and only the Cornell box's raw bake better, 20 % vs 24 % RMSE, 2.38 % vs 2.50 % denoised)
     denoise: bool = True  # OpenImageDenoise's lightmap filter, energy kept per chart; the raw bake is kept too
 
     def resolved(self) -> "BakeSettings":

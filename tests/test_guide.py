@@ -122,7 +122,7 @@ def test_guided_bake_estimates_the_same_lightmap():
     (sums over texels, Z < 4), and guiding lowers the noise of the walls."""
     kw = dict(write=False, texels_per_unit=10, samples=256)
     plain = baker.bake(CORNELL_OBJ, guide_depth=0, **kw)
-    guided = baker.bake(CORNELL_OBJ, **kw)
+    guided = baker.bake(CORNELL_OBJ, guide_depth=2, **kw)
     assert plain.manifest["stats"]["guide_cells"] == 0
     assert guided.manifest["stats"]["guide_cells"] > 0
     tx = plain.texels[0]
@@ -149,7 +149,7 @@ def test_no_guide_without_bright_cells_and_guide_depth_checked(tmp_path):
     from baker.scene import Material, from_objects
 
     furnace = from_objects([box_inside("box")], [Material("m", (0.5,) * 3, emission=(1.0,) * 3)])
-    res = baker.bake(furnace, write=False, texels_per_unit=4, samples=4, bounces=2)
+    res = baker.bake(furnace, write=False, texels_per_unit=4, samples=4, bounces=2, guide_depth=2)
     assert res.manifest["stats"]["guide_cells"] == 0  # every cell is emissive: nothing to guide
     with pytest.raises(SettingsError) as e:
         baker.bake(furnace, write=False, guide_depth=-1)
@@ -169,7 +169,7 @@ def test_guided_bake_with_world_and_a_bright_patch_is_unbiased():
                          world=World(color=(0.5, 0.5, 0.5)))
     kw = dict(write=False, texels_per_unit=8, samples=512, bounces=2)
     plain = baker.bake(scene, guide_depth=0, **kw)
-    guided = baker.bake(scene, **kw)
+    guided = baker.bake(scene, guide_depth=2, **kw)
     assert guided.manifest["stats"]["guide_cells"] > 0
     lum = np.array([0.2126, 0.7152, 0.0722])
     tx = plain.texels[0]
