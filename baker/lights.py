@@ -1,5 +1,5 @@
 """Emitters and next-event estimation: Blender's lights with Cycles' conventions, emissive
-triangles, and light selection by power.
+triangles, and light selection by power or by each light's estimated irradiance at the point.
 
 Radiance conventions (Cycles 4.5, see CYCLES_FACTS.md and tests/test_lights.py):
 
@@ -15,6 +15,16 @@ Radiance conventions (Cycles 4.5, see CYCLES_FACTS.md and tests/test_lights.py):
 - area, power P, area A: one-sided Lambertian, L = P / (pi A), emitting along local -Z; every
   shape, tilted or rotated, measured within 0.1 % of Cycles. Spread < 180 degrees: refused.
 - emissive triangles: two-sided, radiance = material emission (colour x strength).
+
+Light selection (``strategy``): "power" picks an emitter by its power everywhere; "uniform" by
+count; "local" (the default) picks, at each shading point, among groups -- each analytic light,
+and all emissive triangles together -- in proportion to the group's unoccluded irradiance
+estimated there (inverse square, the light's and the receiver's cosines, relaxed by the light's
+angular size; the sun's irradiance), mixed with the power distribution (``DEFENSIVE``) so that
+every light that can contribute keeps a probability of at least a tenth of its power share; the
+triangles of the group are then picked by power. Like Cycles' light tree, this stops a bright
+far light from taking the samples a near one needs (a floor under an area light and a low sun:
+the raw bake's RMSE falls by about a fifth). Up to ``LOCAL_MAX`` analytic lights; beyond, by power.
 
 Every estimate returned is ``L / pdf`` in solid angle including the selection probability, so
 the texel estimate (incident diffuse lighting, outgoing = albedo x texel) is
@@ -36,6 +46,9 @@ from .scene import Scene
 POINT, SPOT, SUN, AREA, TRIANGLE = range(5)
 KIND_OF = {"POINT": POINT, "SPOT": SPOT, "SUN": SUN, "AREA": AREA}
 LUMA = np.array([0.2126, 0.7152, 0.0722])
+STRATEGIES = ("local", "power", "uniform")
+LOCAL_MAX = 64  # analytic lights up to which selection is local (its cost grows with their number)
+DEFENSIVE = 0.1  # share of the power distribution in local selection
 
 
 def smoothstep(x: np.ndarray) -> np.ndarray:
@@ -64,13 +77,13 @@ class LightSampler:
     as arrays so one call samples a whole batch of shading points.
     """
 
-    def __init__(self, scene: Scene, strategy: str = "power"):
-        if strategy not in ("power", "uniform"):
+    def __init__(self, scene: Scene, strategy: str = "local"):
+        if strategy not in STRATEGIES:
             raise ValueError(f"unknown light selection {strategy!r}")
         lights = scene.lights
         ext = np.ptp(scene.positions.astype(np.float64), axis=0) if scene.num_triangles else np.ones(3)
         scene_radius = 0.5 * float(np.linalg.norm(ext)) + 1e-6
-        kind, power, rad, pos, axis, ex, ey = [], [], [], [], [], [], []
+        kind, power, rad, pos, axis, ex, ey, lum = [], [], [], [], [], [], [], []
         radius, cos_half, smooth_inv, sx, sy, disk, soft, area = [], [], [], [], [], [], [], []
         self.names: list[str] = []
         for l in lights:
@@ -113,6 +126,7 @@ class LightSampler:
                 L = col / (np.pi * a) if a > 0 else col * 0
                 p_est = float(col @ LUMA)
             kind.append(k)
+            lum.append(max(float(col @ LUMA), 0.0))
             power.append(max(p_est, 0.0))
             rad.append(L)
             pos.append(m[:3, 3])
@@ -164,27 +178,129 @@ class LightSampler:
         power_all = np.concatenate([stack(power, (-1,)),
                                     2 * np.pi * tri_area * (emission[tri_ids] @ LUMA)])
         self.count = len(self.kind)
+        self.strategy = strategy
+        # local selection: each analytic light's luminous power (strength for suns), and the
+        # emissive triangles' bounding sphere and power (a group)
+        self.lum = np.array(lum, np.float64)
+        if nt:
+            c = 0.5 * (tp.reshape(-1, 3).min(axis=0) + tp.reshape(-1, 3).max(axis=0))
+            rr = float(np.linalg.norm(tp.reshape(-1, 3) - c, axis=1).max())
+            self.tri_group = np.array([*c, max(rr, 1e-6), float(power_all[n_an:].sum())])
+        else:
+            self.tri_group = np.zeros(5)
         self.entry_of_triangle = np.full(scene.num_triangles, -1, np.int64)
         self.entry_of_triangle[tri_ids] = n_an + np.arange(nt)
-        if self.count and strategy == "power" and power_all.sum() > 0:
+        if self.count and strategy != "uniform" and power_all.sum() > 0:
             pmf = power_all / power_all.sum()
         elif self.count:
             pmf = np.full(self.count, 1.0 / self.count)
         else:
             pmf = np.zeros(0)
+        self.set_pmf(pmf)
+
+    def set_pmf(self, pmf: np.ndarray) -> None:
+        """Use this (K,) selection distribution (radiosity restricts it to one emitter); the
+        group tables of local selection follow it."""
+        a = self.num_analytic
         self.pmf = pmf
         self.cdf = np.cumsum(pmf)
         if self.count:
-            self.cdf[-1] = 1.0
+            self.cdf[self.cdf >= self.cdf[-1]] = 1.0
+        g = np.zeros(a + 1)
+        g[:a] = pmf[:a]
+        g[a] = pmf[a:].sum()
+        self.group_pmf = g
+        t = pmf[a:]
+        self.tri_pmf = t / t.sum() if t.sum() > 0 else np.zeros_like(t)
+        self.tri_cdf = np.cumsum(self.tri_pmf)
+        if t.sum() > 0:
+            self.tri_cdf[self.tri_cdf >= self.tri_cdf[-1]] = 1.0
+        self.local = bool(self.strategy == "local" and 1 <= a <= LOCAL_MAX
+                          and (g > 0).sum() >= 2)
 
     @property
     def empty(self) -> bool:
         return self.count == 0
 
-    def sample(self, p: np.ndarray, u_select: np.ndarray, u: np.ndarray) -> LightSample:
+    def group_probs(self, p: np.ndarray, n: np.ndarray | None = None) -> np.ndarray:
+        """(N, A+1) local selection probabilities of the A analytic lights and of the emissive
+        triangles' group at points p (N,3) with normals n (N,3; None: any orientation)."""
+        a = self.num_analytic
+        p = np.asarray(p, np.float64)
+        imp = np.zeros((len(p), a + 1))
+        for j in range(a):
+            k = self.kind[j]
+            if k == SUN:
+                w = np.broadcast_to(-self.axis[j], p.shape)
+                margin = np.sqrt(max(0.0, 1.0 - self.cos_half[j] ** 2))
+                e = np.full(len(p), self.lum[j])
+            else:
+                v = self.pos[j] - p
+                d2 = np.einsum("ij,ij->i", v, v)
+                d = np.sqrt(np.maximum(d2, 1e-24))
+                w = v / d[:, None]
+                if k == AREA:
+                    s = 0.5 * np.hypot(self.size_x[j], self.size_y[j])
+                    cl = np.clip(-(w @ self.axis[j]) + s / d, 0.0, 1.0)
+                    e = self.lum[j] * cl / (np.pi * np.maximum(d2, self.area[j] / np.pi))
+                else:
+                    s = self.radius[j]
+                    e = self.lum[j] / (4 * np.pi * np.maximum(d2 + s * s, 1e-24))
+                    if k == SPOT:
+                        x = -(w @ self.axis[j]) + s / d
+                        si = self.smooth_inv[j]
+                        e = e * ((x > self.cos_half[j]).astype(float) if np.isinf(si)
+                                 else smoothstep((x - self.cos_half[j]) * si))
+                margin = s / d
+            if n is not None:
+                e = e * np.clip(np.einsum("ij,ij->i", n, w) + margin, 0.0, 1.0)
+            imp[:, j] = e
+        if self.group_pmf[a] > 0:
+            c, r, pw = self.tri_group[:3], self.tri_group[3], self.tri_group[4]
+            d2 = np.einsum("ij,ij->i", c - p, c - p)
+            imp[:, a] = pw / (2 * np.pi * np.maximum(d2, r * r))
+        imp *= self.group_pmf > 0
+        tot = imp.sum(axis=1, keepdims=True)
+        ok = np.isfinite(tot) & (tot > 0)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            mixed = (1 - DEFENSIVE) * imp / tot + DEFENSIVE * self.group_pmf
+        return np.where(ok, mixed, self.group_pmf)
+
+    def select(self, p: np.ndarray, n: np.ndarray | None, u_select: np.ndarray):
+        """The emitter entry (N,) int64 chosen by ``u_select`` (N,) at points p (N,3), normals
+        n, and its selection probability (N,)."""
+        if not self.local:
+            idx = sample_discrete(self.cdf, u_select)
+            return idx, self.pmf[idx]
+        a = self.num_analytic
+        g = self.group_probs(p, n)
+        cg = np.cumsum(g, axis=1)
+        last = np.flatnonzero(self.group_pmf > 0)[-1]
+        grp = np.minimum((cg <= u_select[:, None]).sum(axis=1), last)
+        prob = g[np.arange(len(g)), grp]
+        idx = grp.astype(np.int64)
+        tri = grp == a
+        if tri.any():
+            below = cg[tri, a] - g[tri, a]
+            ut = np.clip((u_select[tri] - below) / g[tri, a], 0.0, 1.0 - 1e-16)
+            t = sample_discrete(self.tri_cdf, ut)
+            idx[tri] = a + t
+            prob[tri] *= self.tri_pmf[t]
+        return idx, prob
+
+    def selection_pdf(self, entry: np.ndarray, p: np.ndarray, n: np.ndarray | None) -> np.ndarray:
+        """(N,) probability that `select` picks emissive-triangle entries ``entry`` at p, n."""
+        if not self.local:
+            return self.pmf[entry]
+        a = self.num_analytic
+        return self.group_probs(p, n)[:, a] * self.tri_pmf[entry - a]
+
+    def sample(self, p: np.ndarray, u_select: np.ndarray, u: np.ndarray,
+               normal: np.ndarray | None = None) -> LightSample:
         """Sample one emitter point per shading point.
 
-        p: (N,3) shading points; u_select: (N,) and u: (N,2) uniforms in [0,1).
+        p: (N,3) shading points; u_select: (N,) and u: (N,2) uniforms in [0,1); normal: (N,3) their
+        normals (local selection weighs lights by the receiver's cosine; None: ignored).
         """
         n = len(p)
         p = np.asarray(p, np.float64)
@@ -195,9 +311,8 @@ class LightSampler:
         pdf = np.zeros(n)
         if self.empty or n == 0:
             return LightSample(wi, dist, weight, pdf, np.zeros(n, bool))
-        idx = sample_discrete(self.cdf, u_select)
+        idx, pmf = self.select(p, normal, u_select)
         kind = self.kind[idx]
-        pmf = self.pmf[idx]
         for k, fn in ((POINT, self._point), (SPOT, self._point), (SUN, self._sun),
                       (AREA, self._area), (TRIANGLE, self._triangle)):
             m = np.flatnonzero(kind == k)
@@ -210,23 +325,26 @@ class LightSampler:
         if hittable.any():
             h = np.flatnonzero(hittable)
             pdf[h] = self.triangle_pdf(self.emissive_triangles[idx[h] - self.num_analytic],
-                                       p[h], wi[h], dist[h])
+                                       p[h], wi[h], dist[h], None if normal is None else normal[h])
         return LightSample(wi, dist, weight, pdf, hittable)
 
-    def triangle_pdf(self, tri: np.ndarray, p: np.ndarray, wi: np.ndarray, dist: np.ndarray) -> np.ndarray:
+    def triangle_pdf(self, tri: np.ndarray, p: np.ndarray, wi: np.ndarray, dist: np.ndarray,
+                     n: np.ndarray | None = None) -> np.ndarray:
         """Solid-angle pdf (selection included) that `sample` picks the point at distance
-        ``dist`` along ``wi`` from ``p`` on scene triangle ``tri`` (0 for non-emissive ones)."""
+        ``dist`` along ``wi`` from ``p`` (normal ``n``) on scene triangle ``tri`` (0 for
+        non-emissive ones)."""
         e = self.entry_of_triangle[tri]
         ok = e >= 0
         out = np.zeros(len(tri))
         if ok.any():
             ee = e[ok]
+            sel = self.selection_pdf(ee, p[ok], None if n is None else n[ok])
             cos_l = np.abs(np.einsum("ij,ij->i", self.axis[ee], wi[ok]))
-            area_pdf = self.pmf[ee] / self.area[ee]
+            area_pdf = sel / self.area[ee]
             with np.errstate(divide="ignore", invalid="ignore"):
                 by_area = np.where(cos_l > 0, area_pdf * dist[ok] ** 2 / cos_l, np.inf)
             omega, _, _, _ = self._solid_angle(ee, p[ok])
-            out[ok] = np.where(omega > SOLID_ANGLE_MIN, self.pmf[ee] / np.maximum(omega, 1e-300), by_area)
+            out[ok] = np.where(omega > SOLID_ANGLE_MIN, sel / np.maximum(omega, 1e-300), by_area)
         return out
 
     # --------------------------------------------------------------- per-kind samplers

@@ -103,28 +103,43 @@ def test_direct_light_matches_reference_for_all_emitters_and_each_alone():
         assert np.isclose(fast.sum(), ref.sum(), rtol=2e-3)
 
 
-def test_light_sampling_matches_reference():
+@pytest.mark.parametrize("strategy", ["local", "power"])
+def test_light_sampling_matches_reference(strategy):
+    """_light_sample = LightSampler.sample, and _triangle_pdf = LightSampler.triangle_pdf, for
+    every light kind, with local selection (the default) and by power."""
     from baker.integrators import kernels as K
 
     sc = cornell_with_everything()
-    ls = LightSampler(sc)
+    ls = LightSampler(sc, strategy=strategy)
+    assert ls.local == (strategy == "local")
     env = Environment(sc)
     acc = Accel(sc.positions, sc.triangles)
     tb = K.Tables.build(sc, acc, ls, env)
     rng = np.random.default_rng(0)
     n = 500
     p = rng.uniform([-1, 0, -1], [1, 2, 1], (n, 3))
+    nrm = rng.normal(size=(n, 3))
+    nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
     u = rng.random((n, 3))
-    ref = ls.sample(p, u[:, 0], u[:, 1:])
+    ref = ls.sample(p, u[:, 0], u[:, 1:], nrm)
     out = np.empty(9)
+    scratch = np.empty(ls.num_analytic + 1)
     for i in range(n):
-        K._light_sample(p[i, 0], p[i, 1], p[i, 2], u[i, 0], u[i, 1], u[i, 2], *tb.light_args(), out)
+        K._light_sample(p[i, 0], p[i, 1], p[i, 2], *nrm[i], u[i, 0], u[i, 1], u[i, 2],
+                        *tb.light_args(), scratch, out)
         assert np.allclose(out[:3], ref.wi[i], atol=1e-9)
         assert np.isclose(out[3], ref.dist[i]) or (np.isinf(out[3]) and np.isinf(ref.dist[i]))
         assert np.allclose(out[4:7], ref.weight[i], rtol=1e-9, atol=1e-12)
         assert bool(out[8]) == bool(ref.hittable[i])
         if ref.hittable[i]:
             assert np.isclose(out[7], ref.pdf[i], rtol=1e-9)
+            tri = ls.emissive_triangles[0]
+            pdf = ls.triangle_pdf(np.array([tri]), p[i:i + 1], ref.wi[i:i + 1], ref.dist[i:i + 1],
+                                  nrm[i:i + 1])[0]
+            k = K._triangle_pdf(tri, *p[i], *nrm[i], *ref.wi[i], ref.dist[i], tb.entry_of_tri,
+                                *tb.light_args(), scratch)
+            assert np.isclose(k, pdf, rtol=1e-9)
+    assert ref.hittable.any() and (~ref.hittable).any()
 
 
 def test_environment_matches_reference():

@@ -147,3 +147,41 @@ def test_spherical_triangle_sampling_uniform_in_solid_angle():
     cell = (1 / 1024) ** 2 * abs(np.linalg.det(T))
     assert np.isclose(omega[0], dens.sum() * cell, rtol=2e-3)
     assert np.allclose(spherical_triangle_area(unit(p0)[:1], unit(p1)[:1], unit(p2)[:1]), omega[0])
+
+
+def test_local_selection_frequencies_and_probabilities():
+    """At a shading point, `select` picks each analytic light and each emissive triangle with
+    the probability `group_probs` x (triangle's share of its group's power) gives (chi-square),
+    every light that can contribute keeps at least DEFENSIVE of its power share, and under an
+    area light with a low sun behind the receiver the area light gets most samples."""
+    from baker.lights import DEFENSIVE
+
+    sun_rot = np.array([[1, 0, 0], [0, np.cos(2.0), -np.sin(2.0)], [0, np.sin(2.0), np.cos(2.0)]])
+    tris = [dict(name="g", positions=[[2, 0, 1], [3, 0, 1], [2, 1, 1], [3, 1, 1.2]],
+                 triangles=[[0, 1, 2], [1, 3, 2]], material=[1, 1])]
+    sc = from_objects([quad("floor", (0, 0, 0), 5.0)] + tris,
+                      [Material("m"), Material("e", emission=(3, 3, 3))],
+                      lights=(Light("a", "AREA", (1, 1, 1), 500.0, mat4([0, 0, 2.0]), size=1.0),
+                              Light("sun", "SUN", (1, 1, 1), 2.0, mat4([0, 0, 9.0], sun_rot), angle=0.05),
+                              Light("p", "POINT", (1, 1, 1), 50.0, mat4([-3, 0, 1.0]), radius=0.1)))
+    ls = LightSampler(sc)
+    assert ls.local and ls.num_analytic == 3 and len(ls.emissive_triangles) == 2
+    p = np.array([[0.2, 0.1, 0.0]])
+    n = np.array([[0.0, 0.0, 1.0]])
+    g = ls.group_probs(p, n)[0]
+    assert np.isclose(g.sum(), 1.0) and (g >= DEFENSIVE * ls.group_pmf - 1e-15).all()
+    assert g[0] > 0.7 > ls.group_pmf[0]  # the area light right above the point
+    # expected probability of every entry, and observed picks
+    expect = np.concatenate([g[:3], g[3] * ls.tri_pmf])
+    rng = np.random.default_rng(3)
+    idx, prob = ls.select(np.repeat(p, N, 0), np.repeat(n, N, 0), rng.random(N))
+    assert np.allclose(prob, expect[idx])
+    counts = np.bincount(idx, minlength=len(expect))
+    assert stats.chisquare(counts, expect * N).pvalue > ALPHA
+    # MIS needs the same probability for a triangle picked: selection_pdf
+    t_entries = np.arange(3, 5)
+    assert np.allclose(ls.selection_pdf(t_entries, np.repeat(p, 2, 0), np.repeat(n, 2, 0)),
+                       expect[3:])
+    # a light behind the receiver only keeps its defensive share
+    down = ls.group_probs(p, -n)[0]
+    assert np.isclose(down[0], DEFENSIVE * ls.group_pmf[0])

@@ -28,9 +28,9 @@ def integrator(request):
     yield request.param
 
 
-def estimate(scene, points, normals=None, samples=256, bounces=0, seed=0):
+def estimate(scene, points, normals=None, samples=256, bounces=0, seed=0, strategy="local"):
     accel = Accel(scene.positions, scene.triangles, threads=2)
-    integ = INTEGRATOR["cls"](scene, accel, LightSampler(scene), Environment(scene))
+    integ = INTEGRATOR["cls"](scene, accel, LightSampler(scene, strategy), Environment(scene))
     pts = np.asarray(points, float)
     nrm = np.tile([0.0, 0.0, 1.0], (len(pts), 1)) if normals is None else np.asarray(normals, float)
     film = integ.render(len(pts), np.arange(len(pts)), lambda t, j: SurfacePoints(pts[t], nrm[t], nrm[t]),
@@ -158,6 +158,29 @@ def test_light_selection_power_and_uniform_agree():
     assert np.isclose(LightSampler(sc).pmf.sum(), 1.0)
     uni = LightSampler(sc, strategy="uniform")
     assert np.allclose(uni.pmf, 0.5)
+
+
+def test_local_light_selection_agrees_with_selection_by_power():
+    """Local selection (the default: each light weighed by its irradiance at the point, the
+    emissive triangles as one group) estimates what selection by power does, for every kind of
+    light and an emissive quad, on surfaces facing several ways, with one bounce so that the
+    quad found by bounce rays is MIS-weighted with the point-dependent selection pdf."""
+    rot = np.array([[1, 0, 0], [0, np.cos(2.5), -np.sin(2.5)], [0, np.sin(2.5), np.cos(2.5)]])
+    lights = [Light("p", "POINT", (1, 0.8, 0.6), 200.0, mat4([0.5, 0.3, 1.0]), radius=0.1),
+              Light("s", "SPOT", (1, 1, 1), 300.0, mat4([-0.6, 0, 1.2]), spot_size=1.2, spot_blend=0.3),
+              Light("sun", "SUN", (1, 1, 1), 3.0, mat4([0, 0, 5.0], rot), angle=0.05),
+              Light("a", "AREA", (0.6, 0.8, 1), 150.0, mat4([0, -0.7, 0.9]), size=0.4)]
+    glow = quad("glow", (0.8, -0.6, 0.4), 0.15, normal_z=-1, material=1)
+    sc = plane_scene(lights, extra=[glow], materials=[Material("grey"), Material("e", emission=(8, 8, 8))])
+    assert LightSampler(sc).local and not LightSampler(sc, "power").local
+    pts = [[0.2, 0, 0], [-0.5, 0.1, 0], [0.7, -0.5, 0.05], [0, -0.6, 0.3]]
+    nrm = [[0, 0, 1.0], [0.6, 0, 0.8], [0, 0, 1.0], [0, -0.6, 0.8]]
+    kw = dict(normals=nrm, samples=4096, bounces=1)
+    loc, se_l = estimate(sc, pts, **kw)
+    pw, se_p = estimate(sc, pts, strategy="power", seed=1, **kw)
+    assert (loc > 0).all()
+    for c in range(3):
+        z_within(loc[:, c], np.sqrt(se_l[:, c] ** 2 + se_p[:, c] ** 2), pw[:, c])
 
 
 def test_occluder_casts_a_shadow():

@@ -29,6 +29,10 @@ from numba import njit
 POINT, SPOT, SUN, AREA, TRIANGLE = range(5)
 PI = math.pi
 JIT = dict(nogil=True, cache=True, fastmath=False, error_model="numpy")
+# per-vertex helpers (they allocate nothing): without numba's reference counting, since the
+# count updates on every array passed to a helper cost more than most helpers' own work
+# (a light selection: 58 -> 12 ns)
+HELPER = dict(JIT, _nrt=False)
 
 
 # ----------------------------------------------------------------------------- tables
@@ -43,15 +47,43 @@ def _i64(a):
     return np.ascontiguousarray(np.asarray(a, np.int64))
 
 
+# columns of the packed light table (one row per LightSampler entry): a few arrays, because
+# every array a helper takes costs a reference-count round trip per call, and with the light
+# sampler's thirty arrays that cost more than the sampling itself
+RAD, POS, AXIS, EX, EY = 0, 3, 6, 9, 12  # (3 columns each)
+RADIUS, COS_HALF, SMOOTH_INV, SX, SY, AREA_, PMF, CDF, LUM, TPMF, TCDF = range(15, 26)
+NF = 26
+KIND, DISK, SOFT = 0, 1, 2  # integer columns
+G_LOCAL, G_NA, G_TRI, G_TC, G_TR, G_TPOW = 0, 1, 2, 3, 6, 7  # the selection header
+NG = 8
+
+
 def _light_fields(lights) -> dict:
-    f, i = _f64, _i64
-    return dict(
-        l_kind=i(lights.kind), l_rad=f(lights.radiance, (-1, 3)), l_pos=f(lights.pos, (-1, 3)),
-        l_axis=f(lights.axis, (-1, 3)), l_ex=f(lights.ex, (-1, 3)), l_ey=f(lights.ey, (-1, 3)),
-        l_radius=f(lights.radius), l_cos_half=f(lights.cos_half),
-        l_smooth_inv=f(lights.smooth_inv), l_sx=f(lights.size_x), l_sy=f(lights.size_y),
-        l_disk=i(lights.disk), l_soft=i(lights.soft), l_area=f(lights.area),
-        l_pmf=f(lights.pmf), l_cdf=f(lights.cdf), entry_of_tri=i(lights.entry_of_triangle))
+    """The packed light table of a LightSampler: l_f (K, NF) float64, l_i (K, 3) int64 and
+    the selection header l_g (NG,) float64 (local selection: on, analytic count, the
+    triangles' group pmf, their bounding sphere and power)."""
+    k, a = lights.count, lights.num_analytic
+    lf = np.zeros((max(k, 1), NF))
+    li = np.zeros((max(k, 1), 3), np.int64)
+    if k:
+        for col, arr in ((RAD, lights.radiance), (POS, lights.pos), (AXIS, lights.axis),
+                         (EX, lights.ex), (EY, lights.ey)):
+            lf[:k, col:col + 3] = np.asarray(arr, np.float64).reshape(-1, 3)
+        for col, arr in ((RADIUS, lights.radius), (COS_HALF, lights.cos_half),
+                         (SMOOTH_INV, lights.smooth_inv), (SX, lights.size_x),
+                         (SY, lights.size_y), (AREA_, lights.area), (PMF, lights.pmf),
+                         (CDF, lights.cdf)):
+            lf[:k, col] = arr
+        lf[:a, LUM] = lights.lum
+        lf[a:k, TPMF] = lights.tri_pmf
+        lf[a:k, TCDF] = lights.tri_cdf
+        li[:k, KIND], li[:k, DISK], li[:k, SOFT] = lights.kind, lights.disk, lights.soft
+    lg = np.zeros(NG)
+    lg[G_LOCAL], lg[G_NA] = float(lights.local), a
+    lg[G_TRI] = lights.group_pmf[a] if len(lights.group_pmf) > a else 0.0
+    lg[G_TC:G_TC + 3], lg[G_TR], lg[G_TPOW] = lights.tri_group[:3], lights.tri_group[3], lights.tri_group[4]
+    return dict(l_f=np.ascontiguousarray(lf), l_i=np.ascontiguousarray(li), l_g=lg, l_count=int(k),
+                entry_of_tri=_i64(lights.entry_of_triangle))
 
 
 def _env_fields(env) -> dict:
@@ -71,23 +103,11 @@ def _env_fields(env) -> dict:
 class Tables:
     """Flat arrays the kernels read (all float64 / int64, C-contiguous)."""
 
-    # lights
-    l_kind: np.ndarray
-    l_rad: np.ndarray
-    l_pos: np.ndarray
-    l_axis: np.ndarray
-    l_ex: np.ndarray
-    l_ey: np.ndarray
-    l_radius: np.ndarray
-    l_cos_half: np.ndarray
-    l_smooth_inv: np.ndarray
-    l_sx: np.ndarray
-    l_sy: np.ndarray
-    l_disk: np.ndarray
-    l_soft: np.ndarray
-    l_area: np.ndarray
-    l_pmf: np.ndarray
-    l_cdf: np.ndarray
+    # lights (packed: see _light_fields)
+    l_f: np.ndarray
+    l_i: np.ndarray
+    l_g: np.ndarray
+    l_count: int
     entry_of_tri: np.ndarray
     # world
     env_mode: int  # 0 black, 1 constant, 2 map
@@ -135,9 +155,7 @@ class Tables:
         return replace(self, **_light_fields(lights), **_env_fields(env))
 
     def light_args(self):
-        return (self.l_kind, self.l_rad, self.l_pos, self.l_axis, self.l_ex, self.l_ey,
-                self.l_radius, self.l_cos_half, self.l_smooth_inv, self.l_sx, self.l_sy,
-                self.l_disk, self.l_soft, self.l_area, self.l_pmf, self.l_cdf)
+        return (self.l_f, self.l_i, self.l_g, self.l_count)
 
     def env_args(self):
         return (self.env_mode, self.env_color, self.env_img, self.env_func, self.env_marg,
@@ -151,7 +169,7 @@ class Tables:
 # ----------------------------------------------------------------------------- small helpers
 
 
-@njit(**JIT)
+@njit(**HELPER)
 def _onb(nx, ny, nz):
     sign = 1.0 if nz >= 0.0 else -1.0
     a = -1.0 / (sign + nz)
@@ -159,7 +177,7 @@ def _onb(nx, ny, nz):
     return (1.0 + sign * nx * nx * a, sign * b, -sign * nx, b, sign + ny * ny * a, -ny)
 
 
-@njit(**JIT)
+@njit(**HELPER)
 def _disk(u0, u1):
     a = 2.0 * u0 - 1.0
     b = 2.0 * u1 - 1.0
@@ -174,7 +192,7 @@ def _disk(u0, u1):
     return r * math.cos(phi), r * math.sin(phi)
 
 
-@njit(**JIT)
+@njit(**HELPER)
 def _cone(u0, u1, cos_max):
     ct = 1.0 - u0 * (1.0 - cos_max)
     st = math.sqrt(max(0.0, 1.0 - ct * ct))
@@ -182,32 +200,32 @@ def _cone(u0, u1, cos_max):
     return st * math.cos(phi), st * math.sin(phi), ct
 
 
-@njit(**JIT)
+@njit(**HELPER)
 def _to_world(lx, ly, lz, nx, ny, nz):
     tx, ty, tz, bx, by, bz = _onb(nx, ny, nz)
     return (lx * tx + ly * bx + lz * nx, lx * ty + ly * by + lz * ny, lx * tz + ly * bz + lz * nz)
 
 
-@njit(**JIT)
+@njit(**HELPER)
 def _power(a, b):
     a2 = a * a
     s = a2 + b * b
     return a2 / s if s > 0.0 else 0.0
 
 
-@njit(**JIT)
+@njit(**HELPER)
 def _smoothstep(x):
     x = min(max(x, 0.0), 1.0)
     return x * x * (3.0 - 2.0 * x)
 
 
-@njit(**JIT)
+@njit(**HELPER)
 def _eps(px, py, pz, extent):
     m = max(abs(np.float32(px)), abs(np.float32(py)), abs(np.float32(pz)))
     return np.float32(1e-5 * extent + 4e-6 * m + 1e-7)
 
 
-@njit(**JIT)
+@njit(**HELPER)
 def _bilinear_taps(h, w, u, v):
     """The four texels and weights of a bilinear lookup at (u, v), repeat-wrapped, as
     baker.shading.bilinear: (x0, x1, y0, y1, fx, fy)."""
@@ -220,7 +238,7 @@ def _bilinear_taps(h, w, u, v):
     return x0, (x0 + 1) % w, y0, (y0 + 1) % h, x - x0f, y - y0f
 
 
-@njit(**JIT)
+@njit(**HELPER)
 def _bilinear(data, off, h, w, u, v, out):
     """Bilinear RGB lookup in an (h, w, 3) image stored flat at data[off:]."""
     x0, x1, y0, y1, fx, fy = _bilinear_taps(h, w, u, v)
@@ -235,14 +253,14 @@ def _bilinear(data, off, h, w, u, v, out):
 # ----------------------------------------------------------------------------- world
 
 
-@njit(**JIT)
+@njit(**HELPER)
 def _dir_to_uv(dx, dy, dz):
     u = (math.atan2(dy, dx) - PI) / (-2.0 * PI)
     v = 0.5 + math.asin(min(max(dz, -1.0), 1.0)) / PI
     return min(max(u, 0.0), 1.0), min(max(v, 0.0), 1.0)
 
 
-@njit(**JIT)
+@njit(**HELPER)
 def _apply(x, dx, dy, dz):
     """Row vector d times the 3x3 matrix x."""
     return (dx * x[0, 0] + dy * x[1, 0] + dz * x[2, 0],
@@ -250,7 +268,7 @@ def _apply(x, dx, dy, dz):
             dx * x[0, 2] + dy * x[1, 2] + dz * x[2, 2])
 
 
-@njit(**JIT)
+@njit(**HELPER)
 def _env_eval(mode, color, img, to_map, dx, dy, dz, out):
     if mode == 1:
         out[0], out[1], out[2] = color[0], color[1], color[2]
@@ -264,7 +282,7 @@ def _env_eval(mode, color, img, to_map, dx, dy, dz, out):
         out[c] = top * (1.0 - fy) + bot * fy
 
 
-@njit(**JIT)
+@njit(**HELPER)
 def _env_pdf(mode, func, to_map, dx, dy, dz):
     if mode == 0:
         return 0.0
@@ -281,7 +299,7 @@ def _env_pdf(mode, func, to_map, dx, dy, dz):
     return func[row, col] / (2.0 * PI * PI * max(st, 1e-12))
 
 
-@njit(**JIT)
+@njit(**HELPER)
 def _invert(cdf, lo_i, n, u):
     """Bin k in [0, n) of cdf[lo_i : lo_i + n + 1] containing u, and the offset in the bin."""
     lo, hi = 0, n  # search the last k with cdf[k] <= u
@@ -298,7 +316,7 @@ def _invert(cdf, lo_i, n, u):
     return k, min(max(off, 0.0), 1.0 - 1e-12)
 
 
-@njit(**JIT)
+@njit(**HELPER)
 def _env_sample(mode, func, marg, cond, from_map, u0, u1):
     """-> (dx, dy, dz, pdf)"""
     if mode == 1:
@@ -327,42 +345,42 @@ def _env_sample(mode, func, marg, cond, from_map, u0, u1):
 SOLID_ANGLE_MIN = 1e-4  # as baker.sampling.SOLID_ANGLE_MIN
 
 
-@njit(**JIT)
+@njit(**HELPER)
 def _norm3(x, y, z):
     n = math.sqrt(x * x + y * y + z * z)
     n = max(n, 1e-30)
     return x / n, y / n, z / n
 
 
-@njit(**JIT)
-def _tri_dirs(e, px, py, pz, pos, ex, ey):
-    ax, ay, az = pos[e, 0] - px, pos[e, 1] - py, pos[e, 2] - pz
-    bx, by, bz = ax + ex[e, 0], ay + ex[e, 1], az + ex[e, 2]
-    cx, cy, cz = ax + ey[e, 0], ay + ey[e, 1], az + ey[e, 2]
+@njit(**HELPER)
+def _tri_dirs(e, px, py, pz, lf):
+    ax, ay, az = lf[e, POS] - px, lf[e, POS + 1] - py, lf[e, POS + 2] - pz
+    bx, by, bz = ax + lf[e, EX], ay + lf[e, EX + 1], az + lf[e, EX + 2]
+    cx, cy, cz = ax + lf[e, EY], ay + lf[e, EY + 1], az + lf[e, EY + 2]
     ax, ay, az = _norm3(ax, ay, az)
     bx, by, bz = _norm3(bx, by, bz)
     cx, cy, cz = _norm3(cx, cy, cz)
     return ax, ay, az, bx, by, bz, cx, cy, cz
 
 
-@njit(**JIT)
+@njit(**HELPER)
 def _sph_area(ax, ay, az, bx, by, bz, cx, cy, cz):
     num = abs(ax * (by * cz - bz * cy) + ay * (bz * cx - bx * cz) + az * (bx * cy - by * cx))
     den = 1.0 + (ax * bx + ay * by + az * bz) + (bx * cx + by * cy + bz * cz) + (cx * ax + cy * ay + cz * az)
     return 2.0 * math.atan2(num, den)
 
 
-@njit(**JIT)
+@njit(**HELPER)
 def _cross_unit(ax, ay, az, bx, by, bz):
     return _norm3(ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx)
 
 
-@njit(**JIT)
+@njit(**HELPER)
 def _acos(x):
     return math.acos(min(max(x, -1.0), 1.0))
 
 
-@njit(**JIT)
+@njit(**HELPER)
 def _sph_sample(ax, ay, az, bx, by, bz, cx, cy, cz, u0, u1):
     """Arvo's map, as baker.sampling.sample_spherical_triangle."""
     nabx, naby, nabz = _cross_unit(ax, ay, az, bx, by, bz)
@@ -393,44 +411,130 @@ def _sph_sample(ax, ay, az, bx, by, bz, cx, cy, cz, u0, u1):
     return _norm3(z * bx + sz * qx, z * by + sz * qy, z * bz + sz * qz)
 
 
-@njit(**JIT)
-def _light_sample(px, py, pz, us, u0, u1, kind, rad, pos, axis, ex, ey, radius, cos_half,
-                  smooth_inv, sx, sy, disk, soft, area, pmf, cdf, out):
-    """One emitter sample at p. out[0:3] wi, out[3] dist, out[4:7] L/pdf, out[7] pdf (for
-    hittable emitters), out[8] 1 if hittable. Mirrors LightSampler.sample."""
-    n = cdf.shape[0]
-    lo, hi = 0, n
-    while lo < hi:  # searchsorted(cdf, us, side="right")
+DEFENSIVE = 0.1  # as baker.lights.DEFENSIVE
+
+
+@njit(**HELPER)
+def _search(lf, col, lo, hi, u):
+    """searchsorted(lf[lo:hi, col], u, side="right") + lo, clamped to hi - 1."""
+    top = hi
+    while lo < hi:
         mid = (lo + hi) // 2
-        if cdf[mid] <= us:
+        if lf[mid, col] <= u:
             lo = mid + 1
         else:
             hi = mid
-    e = min(lo, n - 1)
-    k = kind[e]
-    p_sel = pmf[e]
+    return min(lo, top - 1)
+
+
+@njit(**HELPER)
+def _group_probs(px, py, pz, nx, ny, nz, lf, li, lg, out):
+    """out[:A+1] = LightSampler.group_probs at p with normal n."""
+    a = int(lg[G_NA])
+    tot = 0.0
+    for j in range(a):
+        e = 0.0
+        if lf[j, PMF] > 0.0:
+            k = li[j, KIND]
+            if k == SUN:
+                wx, wy, wz = -lf[j, AXIS], -lf[j, AXIS + 1], -lf[j, AXIS + 2]
+                margin = math.sqrt(max(0.0, 1.0 - lf[j, COS_HALF] * lf[j, COS_HALF]))
+                e = lf[j, LUM]
+            else:
+                vx, vy, vz = lf[j, POS] - px, lf[j, POS + 1] - py, lf[j, POS + 2] - pz
+                d2 = vx * vx + vy * vy + vz * vz
+                d = math.sqrt(max(d2, 1e-24))
+                wx, wy, wz = vx / d, vy / d, vz / d
+                cos_a = -(wx * lf[j, AXIS] + wy * lf[j, AXIS + 1] + wz * lf[j, AXIS + 2])
+                if k == AREA:
+                    s = 0.5 * math.sqrt(lf[j, SX] * lf[j, SX] + lf[j, SY] * lf[j, SY])
+                    cl = min(max(cos_a + s / d, 0.0), 1.0)
+                    e = lf[j, LUM] * cl / (PI * max(d2, lf[j, AREA_] / PI))
+                else:
+                    s = lf[j, RADIUS]
+                    e = lf[j, LUM] / (4.0 * PI * max(d2 + s * s, 1e-24))
+                    if k == SPOT:
+                        x = cos_a + s / d
+                        si = lf[j, SMOOTH_INV]
+                        if math.isinf(si):
+                            e *= 1.0 if x > lf[j, COS_HALF] else 0.0
+                        else:
+                            e *= _smoothstep((x - lf[j, COS_HALF]) * si)
+                margin = s / d
+            e *= min(max(nx * wx + ny * wy + nz * wz + margin, 0.0), 1.0)
+        out[j] = e
+        tot += e
+    e = 0.0
+    if lg[G_TRI] > 0.0:
+        vx, vy, vz = lg[G_TC] - px, lg[G_TC + 1] - py, lg[G_TC + 2] - pz
+        e = lg[G_TPOW] / (2.0 * PI * max(vx * vx + vy * vy + vz * vz, lg[G_TR] * lg[G_TR]))
+    out[a] = e
+    tot += e
+    ok = math.isfinite(tot) and tot > 0.0
+    for j in range(a + 1):
+        g = lf[j, PMF] if j < a else lg[G_TRI]
+        out[j] = (1.0 - DEFENSIVE) * out[j] / tot + DEFENSIVE * g if ok else g
+
+
+@njit(**HELPER)
+def _select(px, py, pz, nx, ny, nz, us, lf, li, lg, count, scratch):
+    """LightSampler.select: (entry, its selection probability)."""
+    if lg[G_LOCAL] == 0.0:
+        e = _search(lf, CDF, 0, count, us)
+        return e, lf[e, PMF]
+    _group_probs(px, py, pz, nx, ny, nz, lf, li, lg, scratch)
+    a = int(lg[G_NA])
+    acc = 0.0
+    g = -1
+    last = 0
+    for j in range(a + 1):
+        if (lf[j, PMF] if j < a else lg[G_TRI]) > 0.0:
+            last = j
+        if g < 0 and acc + scratch[j] > us:
+            g = j
+        elif g < 0:
+            acc += scratch[j]
+    if g < 0:
+        g = last
+        acc -= scratch[g]
+    if g < a:
+        return g, scratch[g]
+    ut = min(max((us - acc) / scratch[a], 0.0), 1.0 - 1e-16)
+    e = _search(lf, TCDF, a, count, ut)
+    return e, scratch[a] * lf[e, TPMF]
+
+
+@njit(**HELPER)
+def _light_sample(px, py, pz, nx, ny, nz, us, u0, u1, lf, li, lg, count, scratch, out):
+    """One emitter sample at p (shading normal n). out[0:3] wi, out[3] dist, out[4:7] L/pdf,
+    out[7] pdf (for hittable emitters), out[8] 1 if hittable. scratch: (A+1,) work space.
+    Mirrors LightSampler.sample."""
+    e, p_sel = _select(px, py, pz, nx, ny, nz, us, lf, li, lg, count, scratch)
+    k = li[e, KIND]
     wx, wy, wz, dist = 0.0, 0.0, 1.0, 0.0
-    f = 0.0  # scalar factor times rad[e]
+    f = 0.0  # scalar factor times the radiance
     hittable = 0.0
     pdf_sa = 0.0
     omega = 0.0
     ax_ = ay_ = az_ = bx_ = by_ = bz_ = cx_ = cy_ = cz_ = 0.0
+    lpx, lpy, lpz = lf[e, POS], lf[e, POS + 1], lf[e, POS + 2]
+    nlx, nly, nlz = lf[e, AXIS], lf[e, AXIS + 1], lf[e, AXIS + 2]
     if k == POINT or k == SPOT:
-        tx_, ty_, tz_ = px - pos[e, 0], py - pos[e, 1], pz - pos[e, 2]
+        tx_, ty_, tz_ = px - lpx, py - lpy, pz - lpz
         d = math.sqrt(tx_ * tx_ + ty_ * ty_ + tz_ * tz_)
         ds = max(d, 1e-12)
         ax, ay, az = tx_ / ds, ty_ / ds, tz_ / ds
-        r = radius[e]
+        r = lf[e, RADIUS]
         wx, wy, wz, dist = -ax, -ay, -az, d
         f = 1.0 / (ds * ds)
-        if r > 0.0 and soft[e] != 0:
+        if r > 0.0 and li[e, SOFT] != 0:
             t0, t1, t2, b0, b1, b2 = _onb(ax, ay, az)
             qx, qy = _disk(u0, u1)
             qx *= r
             qy *= r
-            vx = pos[e, 0] + qx * t0 + qy * b0 - px
-            vy = pos[e, 1] + qx * t1 + qy * b1 - py
-            vz = pos[e, 2] + qx * t2 + qy * b2 - pz
+            vx = lpx + qx * t0 + qy * b0 - px
+            vy = lpy + qx * t1 + qy * b1 - py
+            vz = lpz + qx * t2 + qy * b2 - pz
             dd = math.sqrt(vx * vx + vy * vy + vz * vz)
             dm = max(dd, 1e-12)
             wx, wy, wz = vx / dm, vy / dm, vz / dm
@@ -447,19 +551,19 @@ def _light_sample(px, py, pz, us, u0, u1, kind, rad, pos, axis, ex, ey, radius, 
             disc = math.sqrt(max(0.0, r * r - ds * ds * (1.0 - lz * lz)))
             dist = ds * lz - disc if ds > r else ds * lz + disc
             f = 2.0 * PI * (1.0 - cos_max)
-        if k == SPOT and not (r > 0.0 and soft[e] == 0 and d <= r):
+        if k == SPOT and not (r > 0.0 and li[e, SOFT] == 0 and d <= r):
             # the cone is evaluated on the sampled ray (light point -> p); none inside a sphere
-            cos_a = -(axis[e, 0] * wx + axis[e, 1] * wy + axis[e, 2] * wz)
-            ch = cos_half[e]
-            si = smooth_inv[e]
+            cos_a = -(nlx * wx + nly * wy + nlz * wz)
+            ch = lf[e, COS_HALF]
+            si = lf[e, SMOOTH_INV]
             if math.isinf(si):
                 att = 1.0 if cos_a > ch else 0.0
             else:
                 att = _smoothstep((cos_a - ch) * si)
             f *= att
     elif k == SUN:
-        ch = cos_half[e]
-        tsx, tsy, tsz = -axis[e, 0], -axis[e, 1], -axis[e, 2]
+        ch = lf[e, COS_HALF]
+        tsx, tsy, tsz = -nlx, -nly, -nlz
         dist = math.inf
         if ch >= 1.0:
             wx, wy, wz = tsx, tsy, tsz
@@ -469,29 +573,30 @@ def _light_sample(px, py, pz, us, u0, u1, kind, rad, pos, axis, ex, ey, radius, 
             wx, wy, wz = _to_world(lx, ly, lz, tsx, tsy, tsz)
             f = 2.0 * PI * (1.0 - ch)
     elif k == AREA:
-        if disk[e] != 0:
+        if li[e, DISK] != 0:
             a0, a1 = _disk(u0, u1)
             a0 *= 0.5
             a1 *= 0.5
         else:
             a0, a1 = u0 - 0.5, u1 - 0.5
-        vx = pos[e, 0] + a0 * sx[e] * ex[e, 0] + a1 * sy[e] * ey[e, 0] - px
-        vy = pos[e, 1] + a0 * sx[e] * ex[e, 1] + a1 * sy[e] * ey[e, 1] - py
-        vz = pos[e, 2] + a0 * sx[e] * ex[e, 2] + a1 * sy[e] * ey[e, 2] - pz
+        a0 *= lf[e, SX]
+        a1 *= lf[e, SY]
+        vx = lpx + a0 * lf[e, EX] + a1 * lf[e, EY] - px
+        vy = lpy + a0 * lf[e, EX + 1] + a1 * lf[e, EY + 1] - py
+        vz = lpz + a0 * lf[e, EX + 2] + a1 * lf[e, EY + 2] - pz
         dd = max(math.sqrt(vx * vx + vy * vy + vz * vz), 1e-12)
         wx, wy, wz, dist = vx / dd, vy / dd, vz / dd, dd
-        cos_l = -(axis[e, 0] * wx + axis[e, 1] * wy + axis[e, 2] * wz)
-        f = max(cos_l, 0.0) * area[e] / (dd * dd)
+        cos_l = -(nlx * wx + nly * wy + nlz * wz)
+        f = max(cos_l, 0.0) * lf[e, AREA_] / (dd * dd)
     else:  # TRIANGLE: by solid angle where it is big enough, else by area
-        ax_, ay_, az_, bx_, by_, bz_, cx_, cy_, cz_ = _tri_dirs(e, px, py, pz, pos, ex, ey)
+        ax_, ay_, az_, bx_, by_, bz_, cx_, cy_, cz_ = _tri_dirs(e, px, py, pz, lf)
         omega = _sph_area(ax_, ay_, az_, bx_, by_, bz_, cx_, cy_, cz_)
     if k == TRIANGLE and omega > SOLID_ANGLE_MIN:
         wx, wy, wz = _sph_sample(ax_, ay_, az_, bx_, by_, bz_, cx_, cy_, cz_, u0, u1)
-        denom = axis[e, 0] * wx + axis[e, 1] * wy + axis[e, 2] * wz
+        denom = nlx * wx + nly * wy + nlz * wz
         if denom == 0.0:
             denom = 1e-30
-        tt = (axis[e, 0] * (pos[e, 0] - px) + axis[e, 1] * (pos[e, 1] - py)
-              + axis[e, 2] * (pos[e, 2] - pz)) / denom
+        tt = (nlx * (lpx - px) + nly * (lpy - py) + nlz * (lpz - pz)) / denom
         dist = max(tt, 0.0)
         f = omega if tt > 0.0 else 0.0
         hittable = 1.0
@@ -505,44 +610,50 @@ def _light_sample(px, py, pz, us, u0, u1, kind, rad, pos, axis, ex, ey, radius, 
             b0 = u0 - b1
         c1 = b1
         c2 = 1.0 - b0 - b1
-        vx = pos[e, 0] + c1 * ex[e, 0] + c2 * ey[e, 0] - px
-        vy = pos[e, 1] + c1 * ex[e, 1] + c2 * ey[e, 1] - py
-        vz = pos[e, 2] + c1 * ex[e, 2] + c2 * ey[e, 2] - pz
+        vx = lpx + c1 * lf[e, EX] + c2 * lf[e, EY] - px
+        vy = lpy + c1 * lf[e, EX + 1] + c2 * lf[e, EY + 1] - py
+        vz = lpz + c1 * lf[e, EX + 2] + c2 * lf[e, EY + 2] - pz
         dd = max(math.sqrt(vx * vx + vy * vy + vz * vz), 1e-12)
         wx, wy, wz, dist = vx / dd, vy / dd, vz / dd, dd
-        cos_l = abs(axis[e, 0] * wx + axis[e, 1] * wy + axis[e, 2] * wz)
-        f = cos_l * area[e] / (dd * dd)
+        cos_l = abs(nlx * wx + nly * wy + nlz * wz)
+        f = cos_l * lf[e, AREA_] / (dd * dd)
         hittable = 1.0
-        pdf_sa = p_sel / area[e] * dd * dd / cos_l if cos_l > 0.0 else math.inf
+        pdf_sa = p_sel / lf[e, AREA_] * dd * dd / cos_l if cos_l > 0.0 else math.inf
     out[0], out[1], out[2], out[3] = wx, wy, wz, dist
     for c in range(3):
-        v = rad[e, c] * f / p_sel
+        v = lf[e, RAD + c] * f / p_sel
         out[4 + c] = v if math.isfinite(v) else 0.0
     out[7] = pdf_sa
     out[8] = hittable
 
 
-@njit(**JIT)
-def _triangle_pdf(tri, px, py, pz, wx, wy, wz, dist, entry_of_tri, pos, ex, ey, axis, area, pmf):
+@njit(**HELPER)
+def _triangle_pdf(tri, px, py, pz, nx, ny, nz, wx, wy, wz, dist, entry_of_tri, lf, li, lg, count,
+                  scratch):
+    """LightSampler.triangle_pdf for one point p (normal n)."""
     e = entry_of_tri[tri]
     if e < 0:
         return 0.0
-    ax, ay, az, bx, by, bz, cx, cy, cz = _tri_dirs(e, px, py, pz, pos, ex, ey)
+    if lg[G_LOCAL] != 0.0:
+        _group_probs(px, py, pz, nx, ny, nz, lf, li, lg, scratch)
+        p_sel = scratch[int(lg[G_NA])] * lf[e, TPMF]
+    else:
+        p_sel = lf[e, PMF]
+    ax, ay, az, bx, by, bz, cx, cy, cz = _tri_dirs(e, px, py, pz, lf)
     omega = _sph_area(ax, ay, az, bx, by, bz, cx, cy, cz)
     if omega > SOLID_ANGLE_MIN:
-        return pmf[e] / max(omega, 1e-300)
-    cos_l = abs(axis[e, 0] * wx + axis[e, 1] * wy + axis[e, 2] * wz)
+        return p_sel / max(omega, 1e-300)
+    cos_l = abs(lf[e, AXIS] * wx + lf[e, AXIS + 1] * wy + lf[e, AXIS + 2] * wz)
     if cos_l <= 0.0:
         return math.inf
-    return pmf[e] / area[e] * dist * dist / cos_l
+    return p_sel / lf[e, AREA_] * dist * dist / cos_l
 
 
 # ----------------------------------------------------------------------------- stages
 
 
 @njit(**JIT)
-def nee_rays(P, Ns, Ng, u, extent, alpha_v, has_lights, kind, rad, pos, axis, ex, ey, radius, cos_half,
-             smooth_inv, sx, sy, disk, soft, area, pmf, cdf, env_mode, env_color, env_img,
+def nee_rays(P, Ns, Ng, u, extent, alpha_v, has_lights, lf, li, lg, count, env_mode, env_color, env_img,
              env_func, env_marg, env_cond, env_to_map, env_from_map, org, dirs, tmax, contrib):
     """Two shadow rays per path (light, world): rows 2i and 2i+1 of org/dirs/tmax/contrib.
     tmax = 0 marks a ray that need not be traced (its contribution is 0). alpha_v (m,): the
@@ -551,6 +662,7 @@ def nee_rays(P, Ns, Ng, u, extent, alpha_v, has_lights, kind, rad, pos, axis, ex
     m = P.shape[0]
     ls = np.empty(9)
     le = np.empty(3)
+    scratch = np.empty(int(lg[G_NA]) + 1)
     for i in range(m):
         px, py, pz = P[i, 0], P[i, 1], P[i, 2]
         nx, ny, nz = Ns[i, 0], Ns[i, 1], Ns[i, 2]
@@ -566,8 +678,8 @@ def nee_rays(P, Ns, Ng, u, extent, alpha_v, has_lights, kind, rad, pos, axis, ex
             if r == 0:
                 if not has_lights:
                     continue
-                _light_sample(px, py, pz, u[i, 0], u[i, 1], u[i, 2], kind, rad, pos, axis, ex, ey,
-                              radius, cos_half, smooth_inv, sx, sy, disk, soft, area, pmf, cdf, ls)
+                _light_sample(px, py, pz, nx, ny, nz, u[i, 0], u[i, 1], u[i, 2], lf, li, lg, count,
+                              scratch, ls)
                 wx, wy, wz, dist = ls[0], ls[1], ls[2], ls[3]
                 cos = nx * wx + ny * wy + nz * wz
                 if not (cos > 0.0 and gx * wx + gy * wy + gz * wz > 0.0):
@@ -648,8 +760,8 @@ def bounce_rays(P, Ns, Ng, u, extent, org, dirs, pdf_bsdf, above):
 @njit(**JIT)
 def bounce_resolve(alive, u, org, dirs, pdf_bsdf, above, tri, t, hu, hv, radiance, beta, scale, g_scale,
                    P, Ns, Ng, P_new, Ns_new, Ng_new, keep, depth, rr_depth, last,
-                   has_emissive, entry_of_tri, l_pos, l_ex, l_ey, l_axis, l_area, l_pmf,
-                   env_mode, env_color, env_img, env_func, env_to_map,
+                   has_emissive, entry_of_tri, lf, li, lg, count, env_mode, env_color, env_img,
+                   env_func, env_to_map,
                    geo_n, corner_n, corner_uv, tri_mat, tri_emission, mat_base, mat_tex,
                    tex_data, tex_off, tex_h, tex_w):
     """World / emission found by the bounce (MIS), then move to the hit, albedo, roulette.
@@ -660,6 +772,7 @@ def bounce_resolve(alive, u, org, dirs, pdf_bsdf, above, tri, t, hu, hv, radianc
     m = alive.shape[0]
     le = np.empty(3)
     alb = np.empty(3)
+    scratch = np.empty(int(lg[G_NA]) + 1)
     for i in range(m):
         keep[i] = False
         a = alive[i]
@@ -677,8 +790,8 @@ def bounce_resolve(alive, u, org, dirs, pdf_bsdf, above, tri, t, hu, hv, radianc
             continue
         th = float(t[i])
         if has_emissive and entry_of_tri[h] >= 0:
-            pl = _triangle_pdf(h, P[i, 0], P[i, 1], P[i, 2], wx, wy, wz, th, entry_of_tri,
-                               l_pos, l_ex, l_ey, l_axis, l_area, l_pmf)
+            pl = _triangle_pdf(h, P[i, 0], P[i, 1], P[i, 2], Ns[i, 0], Ns[i, 1], Ns[i, 2], wx, wy,
+                               wz, th, entry_of_tri, lf, li, lg, count, scratch)
             w = _power(pdf_bsdf[i], pl) * scale[i]
             for c in range(3):
                 radiance[a, c] += beta[a, c] * tri_emission[h, c] * w
@@ -813,7 +926,7 @@ def sobol_rotated(table, shift, texel, s, d0, n, out):
 # ----------------------------------------------------------------------------- guiding
 
 
-@njit(**JIT)
+@njit(**HELPER)
 def _guide_pdf(o, h, b1, b2, g_base, g_w, g_h, g_q, g_jac, g_owner, g_cand, g_prob):
     """Area density (1/m^2) with which `guide_bounce` picks the point (b1, b2) of triangle h
     for a vertex on object o."""

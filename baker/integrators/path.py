@@ -108,7 +108,7 @@ class PathIntegrator:
         if not len(u):
             return out
         if not self.lights.empty:
-            ls = self.lights.sample(pts.position, u[:, 0], u[:, 1:3])
+            ls = self.lights.sample(pts.position, u[:, 0], u[:, 1:3], pts.normal)
             cos = np.einsum("ij,ij->i", pts.normal, ls.wi)
             ok = np.flatnonzero((cos > 0) & (np.einsum("ij,ij->i", pts.geo_normal, ls.wi) > 0)
                                 & (ls.weight.max(axis=1) > 0))
@@ -157,7 +157,8 @@ class PathIntegrator:
             if emissive_scene:
                 e = np.flatnonzero(keep & (self.lights.entry_of_triangle[np.maximum(tri, 0)] >= 0))
                 if e.size:
-                    pl = self.lights.triangle_pdf(tri[e], p.position[e], wi[e], t[e].astype(np.float64))
+                    pl = self.lights.triangle_pdf(tri[e], p.position[e], wi[e], t[e].astype(np.float64),
+                                                  p.normal[e])
                     w = power_heuristic(pdf_bsdf[e], pl)
                     le = self.scene_emission[tri[e]]
                     radiance[alive[e]] += beta[alive[e]] * le * w[:, None]
@@ -383,8 +384,7 @@ class FastPathIntegrator(PathIntegrator):
             P2, Ns2, Ng2 = np.empty((n, 3)), np.empty((n, 3)), np.empty((n, 3))
             K.bounce_resolve(alive, u, org, dirs, pdf_b, above, tri, t, hu, hv, radiance, beta, scale,
                              g_scale, P, Ns, Ng, P2, Ns2, Ng2, keep, depth, settings.rr_depth, last,
-                             has_emissive, tb.entry_of_tri, tb.l_pos, tb.l_ex, tb.l_ey, tb.l_axis, tb.l_area, tb.l_pmf,
-                             tb.env_mode, tb.env_color, tb.env_img, tb.env_func, tb.env_to_map,
+                             has_emissive, tb.entry_of_tri, *tb.light_args(), tb.env_mode, tb.env_color, tb.env_img, tb.env_func, tb.env_to_map,
                              *tb.surface_args())
             if last:
                 break

@@ -369,10 +369,7 @@ def _restricted(lights, mask: np.ndarray):
     """A view of ``lights`` that selects only the entries in ``mask`` (renormalised pmf)."""
     r = copy.copy(lights)
     p = np.where(mask, lights.pmf, 0.0)
-    p = p / p.sum() if p.sum() > 0 else mask / mask.sum()
-    cdf = np.cumsum(p)
-    cdf[int(np.flatnonzero(p > 0)[-1]):] = 1.0
-    r.pmf, r.cdf = p, cdf
+    r.set_pmf(p / p.sum() if p.sum() > 0 else mask / mask.sum())
     return r
 
 
@@ -684,7 +681,7 @@ class RadiosityIntegrator:
             for e in np.unique(em_of[glow]):
                 j = hit[glow & (em_of == e)]
                 pl = self.emitters[e].sampler.triangle_pdf(tri[j], pts.position[j], wi[j],
-                                                           t[j].astype(np.float64))
+                                                           t[j].astype(np.float64), pts.normal[j])
                 d_e[e, j] += self.emission[tri[j]] * power_heuristic(pdf_bsdf[j], pl)[:, None]
         return d_e, wi, above, tri, t, bary
 
