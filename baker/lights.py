@@ -37,7 +37,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .sampling import (SOLID_ANGLE_MIN, orthonormal_basis, sample_spherical_triangle,
+from .sampling import (SOLID_ANGLE_MIN, SOLID_ANGLE_NEAR, orthonormal_basis, sample_spherical_triangle,
                        spherical_triangle_area, sample_concentric_disk, sample_discrete, sample_triangle,
                        sample_uniform_cone, to_world)
 from .errors import InputError
@@ -344,7 +344,7 @@ class LightSampler:
             with np.errstate(divide="ignore", invalid="ignore"):
                 by_area = np.where(cos_l > 0, area_pdf * dist[ok] ** 2 / cos_l, np.inf)
             omega, _, _, _ = self._solid_angle(ee, p[ok])
-            out[ok] = np.where(omega > SOLID_ANGLE_MIN, sel / np.maximum(omega, 1e-300), by_area)
+            out[ok] = np.where(self._by_angle(ee, p[ok], omega), sel / np.maximum(omega, 1e-300), by_area)
         return out
 
     # --------------------------------------------------------------- per-kind samplers
@@ -429,12 +429,19 @@ class LightSampler:
         a, b, c = (v / np.maximum(np.linalg.norm(v, axis=1, keepdims=True), 1e-30) for v in (a, b, c))
         return spherical_triangle_area(a, b, c), a, b, c
 
+    def _by_angle(self, idx, p, omega):
+        """(M,) bool: emissive-triangle entries ``idx`` sampled by solid angle from p (near, and
+        not too small to map accurately), the rest by area."""
+        c = self.pos[idx] + (self.ex[idx] + self.ey[idx]) / 3.0
+        d2 = np.einsum("ij,ij->i", c - p, c - p)
+        return (d2 < SOLID_ANGLE_NEAR * self.area[idx]) & (omega > SOLID_ANGLE_MIN)
+
     def _triangle(self, idx, p, u):
-        """Uniform in solid angle (Arvo) where the triangle looks big enough for that map to be
-        accurate, so nearby emitters are sampled without the 1/d^2 spike of area sampling;
-        uniform in area otherwise."""
+        """Uniform in solid angle (Arvo) where the triangle is near (closer than 4 x the square
+        root of its area) and looks big enough for that map to be accurate, so nearby emitters
+        are sampled without the 1/d^2 spike of area sampling; uniform in area otherwise."""
         omega, a, b_, c = self._solid_angle(idx, p)
-        by_angle = omega > SOLID_ANGLE_MIN
+        by_angle = self._by_angle(idx, p, omega)
         b = sample_triangle(u)
         q = self.pos[idx] + b[:, :1] * self.ex[idx] + b[:, 1:] * self.ey[idx]
         v = q - p

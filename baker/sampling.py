@@ -164,6 +164,9 @@ def power_heuristic(pdf_a: np.ndarray, pdf_b: np.ndarray) -> np.ndarray:
 
 
 SOLID_ANGLE_MIN = 1e-4  # below this a triangle is sampled by area: Arvo's map loses precision
+# ... and beyond this many times its area (squared distance to its centroid), where area
+# sampling's weight varies by a few per cent over the triangle, for a fifth of the cost
+SOLID_ANGLE_NEAR = 16.0
 
 
 def spherical_triangle_area(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
@@ -184,15 +187,13 @@ def sample_spherical_triangle(a: np.ndarray, b: np.ndarray, c: np.ndarray, u: np
     (Arvo 1995). Returns (directions (N,3), solid angle (N,)); pdf = 1 / solid angle."""
     area = spherical_triangle_area(a, b, c)
     n_ab, n_ac = _unit(np.cross(a, b)), _unit(np.cross(a, c))
-    n_ba, n_bc = -n_ab, _unit(np.cross(b, c))
-    n_ca, n_cb = -n_ac, -n_bc
-    alpha = np.arccos(np.clip(np.einsum("ij,ij->i", n_ab, n_ac), -1, 1))
-    beta = np.arccos(np.clip(np.einsum("ij,ij->i", n_ba, n_bc), -1, 1))
-    gamma = np.arccos(np.clip(np.einsum("ij,ij->i", n_ca, n_cb), -1, 1))
-    area_abg = alpha + beta + gamma - np.pi  # the same as `area`, in the form Arvo's map uses
-    sub = u[:, 0] * area_abg
+    # the angle at a; the area from the (better conditioned) Van Oosterom-Strackee formula
+    # rather than as alpha + beta + gamma - pi
+    cos_a = np.clip(np.einsum("ij,ij->i", n_ab, n_ac), -1, 1)
+    alpha = np.arccos(cos_a)
+    sin_a = np.sqrt(np.maximum(0.0, 1.0 - cos_a * cos_a))
+    sub = u[:, 0] * area
     s, t = np.sin(sub - alpha), np.cos(sub - alpha)
-    cos_a, sin_a = np.cos(alpha), np.sin(alpha)
     cos_c = np.einsum("ij,ij->i", a, b)
     uu = t - cos_a
     vv = s + sin_a * cos_c

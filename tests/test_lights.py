@@ -136,14 +136,21 @@ def test_area_light_is_one_sided():
     assert m[0, 0] == 0.0
 
 
-@pytest.mark.parametrize("facing", [-1.0, 1.0])
-def test_emissive_quad_two_sided(facing):
-    """An emissive square of radiance Le at height 1 gives texel = Le F, from either side."""
+@pytest.mark.parametrize("facing,height", [(-1.0, 1.0), (1.0, 1.0), (-1.0, 0.2), (-1.0, 3.0)])
+def test_emissive_quad_two_sided(facing, height):
+    """An emissive square of radiance Le at a height h gives texel = Le F, from either side;
+    its triangles are sampled by solid angle from near (h = 0.2, 1: closer than 4 x the square
+    root of their area) and by area from afar (h = 3)."""
+    from baker.sampling import SOLID_ANGLE_NEAR
+
     Le, half = 5.0, 0.25
-    em = quad("emitter", (0, 0, 1.0), half, normal_z=facing, material=1)
+    em = quad("emitter", (0, 0, height), half, normal_z=facing, material=1)
     sc = plane_scene(extra=[em], materials=[Material("grey"), Material("glow", emission=(Le, Le, Le))])
+    near = height ** 2 < SOLID_ANGLE_NEAR * 0.5 * (2 * half) ** 2
+    assert near == (height < 2)
     m, se = estimate(sc, [[0, 0, 0]], samples=8192)
-    z_within(m[0, 0], se[0, 0], Le * centred_rect_ff(2 * half, 2 * half, 1.0))
+    z_within(m[0, 0], se[0, 0], Le * centred_rect_ff(2 * half, 2 * half, height))
+    assert se[0, 0] < 0.01 * m[0, 0]  # both ways, a few per cent per sample
 
 
 def test_light_selection_power_and_uniform_agree():

@@ -343,6 +343,17 @@ def _env_sample(mode, func, marg, cond, from_map, u0, u1):
 # ----------------------------------------------------------------------------- lights
 
 SOLID_ANGLE_MIN = 1e-4  # as baker.sampling.SOLID_ANGLE_MIN
+SOLID_ANGLE_NEAR = 16.0  # as baker.sampling.SOLID_ANGLE_NEAR
+
+
+@njit(**HELPER)
+def _near(e, px, py, pz, lf):
+    """Emissive-triangle entry e is near p: a candidate for solid-angle sampling (lights.py
+    _by_angle)."""
+    cx = lf[e, POS] + (lf[e, EX] + lf[e, EY]) / 3.0 - px
+    cy = lf[e, POS + 1] + (lf[e, EX + 1] + lf[e, EY + 1]) / 3.0 - py
+    cz = lf[e, POS + 2] + (lf[e, EX + 2] + lf[e, EY + 2]) / 3.0 - pz
+    return cx * cx + cy * cy + cz * cz < SOLID_ANGLE_NEAR * lf[e, AREA_]
 
 
 @njit(**HELPER)
@@ -376,24 +387,17 @@ def _cross_unit(ax, ay, az, bx, by, bz):
 
 
 @njit(**HELPER)
-def _acos(x):
-    return math.acos(min(max(x, -1.0), 1.0))
-
-
-@njit(**HELPER)
-def _sph_sample(ax, ay, az, bx, by, bz, cx, cy, cz, u0, u1):
-    """Arvo's map, as baker.sampling.sample_spherical_triangle."""
+def _sph_sample(ax, ay, az, bx, by, bz, cx, cy, cz, area, u0, u1):
+    """Arvo's map, as baker.sampling.sample_spherical_triangle (area: the triangle's solid
+    angle, `_sph_area`)."""
     nabx, naby, nabz = _cross_unit(ax, ay, az, bx, by, bz)
     nacx, nacy, nacz = _cross_unit(ax, ay, az, cx, cy, cz)
-    nbcx, nbcy, nbcz = _cross_unit(bx, by, bz, cx, cy, cz)
-    alpha = _acos(nabx * nacx + naby * nacy + nabz * nacz)
-    beta = _acos(-(nabx * nbcx + naby * nbcy + nabz * nbcz))
-    gamma = _acos(nacx * nbcx + nacy * nbcy + nacz * nbcz)
-    area = alpha + beta + gamma - PI
+    cos_a = min(max(nabx * nacx + naby * nacy + nabz * nacz, -1.0), 1.0)
+    alpha = math.acos(cos_a)
+    sin_a = math.sqrt(max(0.0, 1.0 - cos_a * cos_a))
     sub = u0 * area
     s = math.sin(sub - alpha)
     t = math.cos(sub - alpha)
-    cos_a, sin_a = math.cos(alpha), math.sin(alpha)
     cos_c = ax * bx + ay * by + az * bz
     uu = t - cos_a
     vv = s + sin_a * cos_c
@@ -588,11 +592,11 @@ def _light_sample(px, py, pz, nx, ny, nz, us, u0, u1, lf, li, lg, count, scratch
         wx, wy, wz, dist = vx / dd, vy / dd, vz / dd, dd
         cos_l = -(nlx * wx + nly * wy + nlz * wz)
         f = max(cos_l, 0.0) * lf[e, AREA_] / (dd * dd)
-    else:  # TRIANGLE: by solid angle where it is big enough, else by area
+    elif _near(e, px, py, pz, lf):  # TRIANGLE: by solid angle where near and big enough, else by area
         ax_, ay_, az_, bx_, by_, bz_, cx_, cy_, cz_ = _tri_dirs(e, px, py, pz, lf)
         omega = _sph_area(ax_, ay_, az_, bx_, by_, bz_, cx_, cy_, cz_)
     if k == TRIANGLE and omega > SOLID_ANGLE_MIN:
-        wx, wy, wz = _sph_sample(ax_, ay_, az_, bx_, by_, bz_, cx_, cy_, cz_, u0, u1)
+        wx, wy, wz = _sph_sample(ax_, ay_, az_, bx_, by_, bz_, cx_, cy_, cz_, omega, u0, u1)
         denom = nlx * wx + nly * wy + nlz * wz
         if denom == 0.0:
             denom = 1e-30
@@ -639,10 +643,11 @@ def _triangle_pdf(tri, px, py, pz, nx, ny, nz, wx, wy, wz, dist, entry_of_tri, l
         p_sel = scratch[int(lg[G_NA])] * lf[e, TPMF]
     else:
         p_sel = lf[e, PMF]
-    ax, ay, az, bx, by, bz, cx, cy, cz = _tri_dirs(e, px, py, pz, lf)
-    omega = _sph_area(ax, ay, az, bx, by, bz, cx, cy, cz)
-    if omega > SOLID_ANGLE_MIN:
-        return p_sel / max(omega, 1e-300)
+    if _near(e, px, py, pz, lf):
+        ax, ay, az, bx, by, bz, cx, cy, cz = _tri_dirs(e, px, py, pz, lf)
+        omega = _sph_area(ax, ay, az, bx, by, bz, cx, cy, cz)
+        if omega > SOLID_ANGLE_MIN:
+            return p_sel / max(omega, 1e-300)
     cos_l = abs(lf[e, AXIS] * wx + lf[e, AXIS + 1] * wy + lf[e, AXIS + 2] * wz)
     if cos_l <= 0.0:
         return math.inf
