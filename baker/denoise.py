@@ -6,9 +6,13 @@ network trained on HDR lightmaps) takes that to about 3 % against a converged Cy
 on its own it errs in two ways, and the raw bake (unbiased, with a variance per texel)
 corrects both:
 
-1. It shifts clean texels: up to 2 % (partly between colour channels) on a nearly noise-free
-   bake under a point light. Where raw and filtered differ by more than 2-4 raw standard
-   deviations, the raw texel is blended back in (`keep_significant`).
+1. It smooths real detail (contact shadows, the edge of a sun patch: on a floor of props its
+   output is further from converged Cycles than the raw bake) and shifts clean texels (up to
+   2 %, partly between colour channels, on a nearly noise-free bake under a point light).
+   Each texel becomes the blend of raw and filtered with the least expected squared error,
+   the filter's error estimated from how far it moved the texel's neighbourhood and chart
+   beyond their noise (`blend_by_error`), and where raw and filtered still differ by more
+   than 2-4 raw standard deviations the raw texel is kept (`keep_significant`).
 2. It treats the rare bright samples as noise and drops their energy: 0.5-2 % too dark per
    object. The atlas, then each chart (8-connected run of baked texels) in it, is rescaled,
    per channel, to the raw bake's texel sum -- shrunk towards no change by how far that
@@ -54,7 +58,8 @@ def describe() -> dict:
     except PackageNotFoundError:  # pragma: no cover
         v = None
     return {"filter": "OpenImageDenoise RTLightmap", "pyoidn": v,
-            "raw_kept": True, "trust_sigmas": [TRUST_FROM, TRUST_FULL],
+            "raw_kept": True, "blend": "least expected squared error (3x3)",
+            "trust_sigmas": [TRUST_FROM, TRUST_FULL],
             "energy": "atlas, then chart sums of the raw bake (James-Stein shrinkage)"}
 
 
@@ -91,6 +96,43 @@ def restore_energy(raw: np.ndarray, den: np.ndarray, labels: np.ndarray,
     scale = np.where(sum_d > 0, (sum_d + w * diff) / np.where(sum_d > 0, sum_d, 1.0), 1.0)
     scale[sum_r <= 0] = 0.0  # a chart no light reached stays black (the filter leaks ~1e-7)
     out[m] = (d * scale[lab]).astype(np.float32)
+    return out
+
+
+def _box_mean(a: np.ndarray, filled: np.ndarray, size: int) -> np.ndarray:
+    """Mean of ``a`` over the filled texels of each size x size window. (H,W) float64."""
+    from scipy.ndimage import uniform_filter
+
+    cnt = uniform_filter(filled.astype(np.float64), size, mode="constant")
+    return uniform_filter(np.where(filled, a, 0.0), size, mode="constant") / np.maximum(cnt, 1e-12)
+
+
+def blend_by_error(raw: np.ndarray, den: np.ndarray, variance: np.ndarray, filled: np.ndarray,
+                   size: int = 3, noise_size: int = 5) -> np.ndarray:
+    """The per-texel blend of the two estimates with the least expected squared error.
+
+    raw is unbiased with variance s^2 (the texel's own variance of the mean, or its
+    ``noise_size`` x ``noise_size`` average if larger: see `keep_significant`); the filtered
+    value has an unknown error b, and E[(raw - den)^2] = b^2 + s^2, so b^2 is estimated as
+    the ``size`` x ``size`` average of (raw - den)^2 - s^2 (>= 0), and each texel becomes
+    den + b^2 / (b^2 + s^2) (raw - den), channel by channel.
+    Where the filter smooths real detail (the contact shadows of a floor of props, a sun
+    patch's edge) the raw texels come back; where it only removed noise, it stays. Measured
+    (the texels' RMSE against converged Cycles; raw / filter alone / before / with this): props
+    floor at 128 paths 2.7 / 3.5 / 3.0 / 2.7 %, at 512 paths 1.5 / - / 2.2 / 1.8 %; room lit
+    through a door 14 / 6.4 / 4.6 / 4.1 %; Cornell box 24 / 2.6 / 2.5 / 2.6 %. (Adding the
+    chart's average as a floor under b^2 helped the props at 512 paths a little, but a chart
+    with one strong edge then gets half its texels from the raw bake.)
+
+    raw, den, variance: (H,W,3); filled: (H,W) bool. Returns (H,W,3) float64."""
+    out = den.astype(np.float64).copy()
+    for c in range(3):
+        own = np.maximum(variance[..., c].astype(np.float64), 0.0)
+        s2 = np.maximum(own, _box_mean(own, filled, noise_size))
+        d = raw[..., c].astype(np.float64) - den[..., c]
+        b2 = np.maximum(_box_mean(d * d - s2, filled, size), 0.0)
+        w = np.where(filled, b2 / np.maximum(b2 + s2, 1e-300), 0.0)
+        out[..., c] += w * d
     return out
 
 
@@ -138,7 +180,7 @@ def denoise_atlas(image: np.ndarray, filled: np.ndarray, variance: np.ndarray | 
     clean = np.maximum(np.nan_to_num(np.asarray(image, np.float32), nan=0.0, posinf=0.0), 0.0)
     den = np.maximum(_oidn(clean), 0.0).astype(np.float64)
     if variance is not None:
-        den = keep_significant(clean, den, variance, filled)
+        den = keep_significant(clean, blend_by_error(clean, den, variance, filled), variance, filled)
     # the filter's loss is mostly systematic (fireflies' share of the light): the whole atlas's
     # sum corrects it first with little noise, then each chart what is left locally
     whole = np.where(filled, 0, -1)

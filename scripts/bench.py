@@ -24,7 +24,8 @@ For each scene (blend_files/*.blend, built by scripts/make_blend_files.py), in o
    clamping, same bounce limit as baker) on baker's ``LightmapUV`` layer of the lightmapped
    .blend (every method bakes the same atlas). The reference: for the Cornell box the converged
    fixture of tests/fixtures/cornell_reference.npz (Cycles, 4 seeds x 2048 spp, when the UVs
-   match), else two seeds at ``--ref-samples`` each. Errors are luminance RMSEs over the
+   match), else two seeds at ``--ref-samples`` each, kept between runs (`reference_cache`: a
+   scene's reference is computed once per UV layout). Errors are luminance RMSEs over the
    compared texels (those the two bakers rasterise alike, away from emitters:
    tests/test_cycles_cornell.py) with the reference's own noise variance subtracted from every
    mean squared error; a 2 x 128 spp reference cannot resolve errors of a few per cent (its
@@ -346,6 +347,18 @@ def converged_reference(res, blend: Path, mask):
     return seeds.mean(0), seeds.var(0, ddof=1) / seeds.shape[0]
 
 
+def reference_cache(res, blend: Path, bounces: int) -> Path:
+    """Where the Cycles reference of this scene, these UVs and bounces is kept between runs
+    ($BAKER_BENCH_CACHE, else ~/.cache/baker/bench): luminance images of each seed."""
+    import hashlib
+
+    h = hashlib.sha256(blend.read_bytes())
+    h.update(np.ascontiguousarray(res.atlas.uvs, np.float32).tobytes())
+    h.update(str(bounces).encode())
+    root = Path(os.environ.get("BAKER_BENCH_CACHE", Path.home() / ".cache" / "baker" / "bench"))
+    return root / f"{blend.stem}-{h.hexdigest()[:16]}.npz"
+
+
 def run_cycles(res, blend_in: Path, work: Path, bounces: int, spp_pair, ref_spp: int,
                threads: int | None):
     """Cycles on ``res``'s UVs: the reference (the Cornell fixture when it applies, else two
@@ -367,17 +380,30 @@ def run_cycles(res, blend_in: Path, work: Path, bounces: int, spp_pair, ref_spp:
             return img, time.perf_counter() - t
 
     conv = converged_reference(res, blend_in, mask)
+    cache = reference_cache(res, blend_in, bounces)
     if conv is not None:
         log("  reference: the converged Cornell fixture (Cycles 4 x 2048 spp)")
         ref, ref_var = conv
         out = {"reference": "fixture 4 x 2048 spp", "ref_seconds": []}
     else:
-        log(f"  Cycles reference 2 x {ref_spp} spp")
-        r1, t_r1 = cyc(ref_spp, 101)
-        r2, t_r2 = cyc(ref_spp, 102)
-        R1, R2 = texel_values(res, r1, mask), texel_values(res, r2, mask)
-        ref, ref_var = 0.5 * (R1 + R2), (R1 - R2) ** 2 / 4  # the two seeds' mean and its variance
-        out = {"reference": f"2 x {ref_spp} spp", "ref_seconds": [t_r1, t_r2]}
+        seeds, per_seed = None, ref_spp
+        if cache.is_file():
+            with np.load(cache) as z:
+                if int(z["spp_per_seed"]) * len(z["lum"]) >= 2 * ref_spp:
+                    seeds, per_seed = z["lum"].astype(np.float64), int(z["spp_per_seed"])
+        if seeds is None:
+            log(f"  Cycles reference 2 x {ref_spp} spp (kept in {cache})")
+            r1, _ = cyc(ref_spp, 101)
+            r2, _ = cyc(ref_spp, 102)
+            seeds = np.stack([r1[0] @ LUMA, r2[0] @ LUMA])
+            cache.parent.mkdir(parents=True, exist_ok=True)
+            np.savez_compressed(cache, lum=seeds.astype(np.float32), spp_per_seed=ref_spp)
+        else:
+            log(f"  reference: {len(seeds)} x {per_seed} spp from {cache}")
+        pix = res.texels[0].pixel[mask]
+        vals = seeds.reshape(len(seeds), -1)[:, pix]
+        ref, ref_var = vals.mean(0), vals.var(0, ddof=1) / len(vals)  # mean, variance of the mean
+        out = {"reference": f"{len(seeds)} x {per_seed} spp", "ref_seconds": []}
     ref_noise = float(np.mean(ref_var))
     scale = float(ref.mean())
     out.update(mask=mask, ref=ref, ref_noise=ref_noise, scale=scale, compared_texels=int(mask.sum()),

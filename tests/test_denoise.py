@@ -4,7 +4,7 @@ the chart energy it must not lose, and its place in the bake's outputs."""
 import numpy as np
 import baker
 from baker.pipeline import BakeSettings
-from baker.denoise import chart_labels, denoise_atlas, keep_significant, restore_energy
+from baker.denoise import blend_by_error, chart_labels, denoise_atlas, keep_significant, restore_energy
 from baker.io import read_exr
 
 from test_pipeline import point_over_plane
@@ -75,6 +75,35 @@ def test_keep_significant_restores_clean_texels_and_keeps_filtered_noise():
     assert moved.mean() < 0.06  # |z| > 2 in ~4.6 % of texels, partly blended
     rms_out = np.sqrt(np.mean(((out - truth) / np.where(truth > 0, truth, 1))[filled] ** 2))
     assert rms_out < 0.02  # raw: 0.1
+
+
+def test_blend_by_error_keeps_raw_detail_the_filter_smoothed_and_the_filter_elsewhere():
+    """A shadow edge in each chart that the 'filter' blurred (biased next to it, exact
+    elsewhere) and raw texels with 5 % noise: the blend is closer to the truth than either,
+    the edges' texels come from the raw bake and the rest from the filter."""
+    from scipy.ndimage import uniform_filter1d
+
+    rng = np.random.default_rng(4)
+    filled = _two_charts()
+    x = np.arange(96)
+    truth = np.where((x < 24) | ((x >= 50) & (x < 70)), 1.0, 0.2)[None, :, None] * np.ones((64, 1, 3))
+    truth = np.where(filled[..., None], truth, 0.0)
+    sd = 0.05 * np.maximum(truth, 0.2)
+    raw = truth + rng.normal(size=truth.shape) * sd
+    den = np.where(filled[..., None], uniform_filter1d(truth, 5, axis=1), 0.0)  # blurred edges
+    den[:, 45:50] = den[:, 93:] = 0  # (nor across the gutters)
+    out = blend_by_error(raw, den, sd ** 2, filled)
+    mse = lambda img: np.mean((img - truth)[filled] ** 2)  # noqa: E731
+    assert mse(out) < 0.5 * min(mse(raw), mse(den)), (mse(out), mse(raw), mse(den))
+    edge = filled & ((np.abs(x - 23.5) < 2) | (np.abs(x - 69.5) < 2))[None, :]  # next to an edge
+    flat = filled & ~edge & (np.abs(den - truth).max(-1) < 1e-9)
+    assert np.mean(np.abs(out - raw)[edge]) < 0.2 * np.mean(np.abs(den - raw)[edge])
+    # (a 3x3 estimate of b^2 is noisy: flat texels take about a quarter of the raw deviation
+    # back on average)
+    assert np.mean(np.abs(out - den)[flat]) < 0.3 * np.mean(np.abs(raw - den)[flat])
+    # a filter that only removed noise is kept as it is, nearly
+    out2 = blend_by_error(raw, truth, sd ** 2, filled)
+    assert mse(out2) < 0.1 * mse(raw)
 
 
 def test_denoise_atlas_cuts_the_noise_keeps_the_sums_and_fills_gutters():
