@@ -574,7 +574,9 @@ def main(argv=None) -> int:
     print(f"ratio = baker rays/s (whole bake; (trace): path-tracing stage) "
           f"/ raw EmbreeScene.run rays/s, {args.raw_threads} threads, batches of {args.batch}; "
           f"rRMSE = luminance RMSE / mean vs Cycles (the Cornell fixture, 4 x 2048 spp, where "
-          f"the UVs match; else {args.ref_samples} spp x 2 seeds), its noise removed; +dn: denoised; "
+          f"the UVs match; else a kept reference of at least 2 x {args.ref_samples} spp: "
+          f"{', '.join(sorted({r['cycles']['reference'] for r in rows if 'cycles' in r}))}), "
+          f"its noise removed; +dn: denoised; "
           f"speedup = Cycles seconds to baker's rRMSE / baker seconds (Cycles' first-call "
           f"start-up is in the reference bakes, not in the fit)")
     return 0
