@@ -14,14 +14,38 @@ import numpy as np
 # ----------------------------------------------------------------------------- sequences
 
 
+def _sobol_cache_dir():
+    import os
+    from pathlib import Path
+
+    env = os.environ.get("BAKER_CACHE_DIR")
+    return (Path(env) if env else Path.home() / ".cache" / "baker") / "sobol"
+
+
 @functools.lru_cache(maxsize=8)
 def sobol_table(num_samples: int, dims: int, seed: int) -> np.ndarray:
-    """(num_samples, dims) float64 Owen-scrambled Sobol points in [0, 1)."""
-    from scipy.stats import qmc
+    """(num_samples, dims) float64 Owen-scrambled Sobol points in [0, 1) (scipy.stats.qmc),
+    kept on disk (``$BAKER_CACHE_DIR/sobol``), since importing scipy.stats alone takes 0.4 s."""
+    path = _sobol_cache_dir() / f"{num_samples}x{dims}-{seed}.npy"
+    try:
+        pts = np.load(path, allow_pickle=False)
+        if pts.shape != (num_samples, dims) or pts.dtype != np.float64:
+            raise ValueError(path)
+    except (OSError, ValueError):
+        from scipy.stats import qmc
 
-    m = max(0, int(np.ceil(np.log2(max(num_samples, 1)))))
-    pts = qmc.Sobol(d=dims, scramble=True, seed=np.random.default_rng([seed, 0x50B0])).random_base2(m)
-    pts = pts[:num_samples]
+        m = max(0, int(np.ceil(np.log2(max(num_samples, 1)))))
+        gen = qmc.Sobol(d=dims, scramble=True, seed=np.random.default_rng([seed, 0x50B0]))
+        pts = np.ascontiguousarray(gen.random_base2(m)[:num_samples])
+        try:
+            from .io import atomic_path
+
+            path.parent.mkdir(parents=True, exist_ok=True)
+            with atomic_path(path) as tmp:
+                with open(tmp, "wb") as f:
+                    np.save(f, pts)
+        except OSError:  # a read-only home: no cache, same numbers
+            pass
     pts.setflags(write=False)
     return pts
 
@@ -29,8 +53,17 @@ def sobol_table(num_samples: int, dims: int, seed: int) -> np.ndarray:
 def hash_uniform(keys: np.ndarray, stream: int, dims: int) -> np.ndarray:
     """(N, dims) float64 in [0, 1) from a 64-bit integer hash of ``keys`` (N,) and ``stream``.
 
-    SplitMix64 finaliser: statistically good, stateless, vectorised.
+    SplitMix64 finaliser: statistically good, stateless; compiled (`_splitmix`), the same
+    numbers as `hash_uniform_numpy`.
     """
+    k = np.ascontiguousarray(np.asarray(keys, np.int64)).view(np.uint64)
+    out = np.empty((len(k), int(dims)))
+    _splitmix(k, np.uint64(stream), out)
+    return out
+
+
+def hash_uniform_numpy(keys: np.ndarray, stream: int, dims: int) -> np.ndarray:
+    """`hash_uniform` in numpy (the reference the tests compare the compiled one with)."""
     k = np.asarray(keys, np.uint64)[:, None]
     d = np.arange(dims, dtype=np.uint64)[None, :]
     with np.errstate(over="ignore"):
@@ -41,6 +74,32 @@ def hash_uniform(keys: np.ndarray, stream: int, dims: int) -> np.ndarray:
         x *= np.uint64(0x94D049BB133111EB)
         x ^= x >> np.uint64(31)
     return (x >> np.uint64(11)).astype(np.float64) * (1.0 / (1 << 53))
+
+
+def _splitmix_py(k, stream, out):
+    u = np.uint64
+    add = np.empty(out.shape[1], np.uint64)
+    for d in range(out.shape[1]):
+        add[d] = (u(d) + stream * u(0x100000001B3)) * u(0xBF58476D1CE4E5B9)
+    for i in range(k.shape[0]):
+        ki = k[i] * u(0x9E3779B97F4A7C15)
+        for d in range(out.shape[1]):
+            x = ki + add[d]
+            x ^= x >> u(30)
+            x *= u(0xBF58476D1CE4E5B9)
+            x ^= x >> u(27)
+            x *= u(0x94D049BB133111EB)
+            x ^= x >> u(31)
+            out[i, d] = np.float64(np.int64(x >> u(11))) * (1.0 / 9007199254740992.0)
+
+
+def _compile_splitmix():
+    from numba import njit
+
+    return njit(nogil=True, cache=True)(_splitmix_py)
+
+
+_splitmix = _compile_splitmix()
 
 
 class TexelSampler:

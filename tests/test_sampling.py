@@ -138,3 +138,26 @@ def test_hash_uniform_stable():
     x = S.hash_uniform(np.arange(5), 1, 2)
     assert np.array_equal(x, S.hash_uniform(np.arange(5), 1, 2))
     assert x.shape == (5, 2)
+
+
+def test_compiled_hash_is_the_numpy_splitmix_and_uniform():
+    keys = np.concatenate([np.arange(-50, 50), [2 ** 62, -(2 ** 63), 2 ** 63 - 1]]).astype(np.int64)
+    for stream in (0, 7, 1000 + 977 * 3):
+        assert np.array_equal(S.hash_uniform(keys, stream, 9), S.hash_uniform_numpy(keys, stream, 9))
+    u = S.hash_uniform(np.arange(200_000), 3, 1)[:, 0]
+    assert (u >= 0).all() and (u < 1).all()
+    assert stats.kstest(u, "uniform").pvalue > 1e-4
+
+
+def test_sobol_table_is_kept_on_disk_and_rebuilt_when_damaged(tmp_path, monkeypatch):
+    monkeypatch.setenv("BAKER_CACHE_DIR", str(tmp_path))
+    S.sobol_table.cache_clear()
+    a = S.sobol_table(64, 5, 3).copy()
+    (f,) = (tmp_path / "sobol").glob("*.npy")
+    S.sobol_table.cache_clear()
+    assert np.array_equal(S.sobol_table(64, 5, 3), a)  # read back
+    f.write_bytes(b"not a table")
+    S.sobol_table.cache_clear()
+    assert np.array_equal(S.sobol_table(64, 5, 3), a)  # rebuilt, the same numbers
+    assert np.load(f).shape == (64, 5)
+    S.sobol_table.cache_clear()
