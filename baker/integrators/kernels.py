@@ -9,7 +9,8 @@ they read are built once per bake by `Tables`: the light list (`LightSampler`), 
 Stages per bounce (``u`` are the vertex's 8 uniforms: light select, light uv, world uv,
 bounce uv, roulette):
 
-1. `nee_rays`: one light sample and one world sample per path -> shadow rays + contributions
+1. `nee_rays`: one light sample and one world sample per path -> the shadow rays worth tracing
+   (compacted) + their contributions
 2. Embree ``occluded``; `nee_add` adds the unblocked contributions
 3. `bounce_rays`: cosine-weighted bounce directions -> rays (on guided vertices
    `guide_bounce`: a cosine / bright-cell mixture, see `baker.integrators.guide`)
@@ -659,15 +660,17 @@ def _triangle_pdf(tri, px, py, pz, nx, ny, nz, wx, wy, wz, dist, entry_of_tri, l
 
 @njit(**JIT)
 def nee_rays(P, Ns, Ng, u, extent, alpha_v, has_lights, lf, li, lg, count, env_mode, env_color, env_img,
-             env_func, env_marg, env_cond, env_to_map, env_from_map, org, dirs, tmax, contrib):
-    """Two shadow rays per path (light, world): rows 2i and 2i+1 of org/dirs/tmax/contrib.
-    tmax = 0 marks a ray that need not be traced (its contribution is 0). alpha_v (m,): the
-    share of each path's bounce drawn by cosine sampling (1 unless guided): the MIS weights use alpha * cos/pi,
-    the bounce's density towards lights and the world, which the guide never picks."""
+             env_func, env_marg, env_cond, env_to_map, env_from_map, org, dirs, tmax, contrib, src):
+    """Up to two shadow rays per path (light, world), only those that need tracing, in path
+    order: row k of org/dirs/tmax/contrib is a ray of path src[k]. Returns the number of rows.
+    alpha_v (m,): the share of each path's bounce drawn by cosine sampling (1 unless guided):
+    the MIS weights use alpha * cos/pi, the bounce's density towards lights and the world,
+    which the guide never picks."""
     m = P.shape[0]
     ls = np.empty(9)
     le = np.empty(3)
     scratch = np.empty(int(lg[G_NA]) + 1)
+    k = 0
     for i in range(m):
         px, py, pz = P[i, 0], P[i, 1], P[i, 2]
         nx, ny, nz = Ns[i, 0], Ns[i, 1], Ns[i, 2]
@@ -675,11 +678,6 @@ def nee_rays(P, Ns, Ng, u, extent, alpha_v, has_lights, lf, li, lg, count, env_m
         eps = _eps(px, py, pz, extent)
         alpha = alpha_v[i]
         for r in range(2):
-            j = 2 * i + r
-            tmax[j] = 0.0
-            contrib[j, 0] = contrib[j, 1] = contrib[j, 2] = 0.0
-            org[j, 0], org[j, 1], org[j, 2] = px, py, pz
-            dirs[j, 0], dirs[j, 1], dirs[j, 2] = 0.0, 0.0, 1.0
             if r == 0:
                 if not has_lights:
                     continue
@@ -722,26 +720,23 @@ def nee_rays(P, Ns, Ng, u, extent, alpha_v, has_lights, lf, li, lg, count, env_m
                 t = 1e30
             if t <= 0.0:
                 continue
-            org[j, 0], org[j, 1], org[j, 2] = ox, oy, oz
-            dirs[j, 0], dirs[j, 1], dirs[j, 2] = wx, wy, wz
-            tmax[j] = t
-            contrib[j, 0], contrib[j, 1], contrib[j, 2] = val0, val1, val2
+            org[k, 0], org[k, 1], org[k, 2] = ox, oy, oz
+            dirs[k, 0], dirs[k, 1], dirs[k, 2] = wx, wy, wz
+            tmax[k] = t
+            contrib[k, 0], contrib[k, 1], contrib[k, 2] = val0, val1, val2
+            src[k] = i
+            k += 1
+    return k
 
 
 @njit(**JIT)
-def nee_add(radiance, beta, alive, contrib, blocked, traced):
-    """radiance[alive[i]] += beta[alive[i]] * unblocked contributions of rows 2i, 2i+1.
-    traced: (2m,) bool rows that were traced; blocked: results for the traced rows, in order."""
-    m = alive.shape[0]
-    k = 0
-    for j in range(2 * m):
-        if not traced[j]:
-            continue
+def nee_add(radiance, beta, alive, contrib, blocked, src, count):
+    """radiance[alive[src[k]]] += beta[...] * contrib[k] where shadow ray k (< count) is clear."""
+    for k in range(count):
         if not blocked[k]:
-            a = alive[j // 2]
+            a = alive[src[k]]
             for c in range(3):
-                radiance[a, c] += beta[a, c] * contrib[j, c]
-        k += 1
+                radiance[a, c] += beta[a, c] * contrib[k, c]
 
 
 @njit(**JIT)
@@ -764,7 +759,7 @@ def bounce_rays(P, Ns, Ng, u, extent, org, dirs, pdf_bsdf, above):
 
 @njit(**JIT)
 def bounce_resolve(alive, u, org, dirs, pdf_bsdf, above, tri, t, hu, hv, radiance, beta, scale, g_scale,
-                   P, Ns, Ng, P_new, Ns_new, Ng_new, keep, depth, rr_depth, last,
+                   P, Ns, Ng, P_new, Ns_new, Ng_new, kept, depth, rr_depth, last,
                    has_emissive, entry_of_tri, lf, li, lg, count, env_mode, env_color, env_img,
                    env_func, env_to_map,
                    geo_n, corner_n, corner_uv, tri_mat, tri_emission, mat_base, mat_tex,
@@ -773,13 +768,14 @@ def bounce_resolve(alive, u, org, dirs, pdf_bsdf, above, tri, t, hu, hv, radianc
     pdf_bsdf[i]: the solid-angle density the bounce was drawn with (cos/pi, or the guide's
     mixture); scale[i]: (cos/pi) / pdf_bsdf[i], which the throughput takes with the albedo;
     g_scale[alive[i]]: the product of a path's scales so far (roulette ignores them).
-    keep[i] says whether path i goes on; its new vertex is P_new[i], Ns_new[i], Ng_new[i]."""
+    Returns the number c of paths that go on: path kept[j] (j < c) has its new vertex at
+    P_new[j], Ns_new[j], Ng_new[j]."""
     m = alive.shape[0]
+    n_kept = 0
     le = np.empty(3)
     alb = np.empty(3)
     scratch = np.empty(int(lg[G_NA]) + 1)
     for i in range(m):
-        keep[i] = False
         a = alive[i]
         wx, wy, wz = dirs[i, 0], dirs[i, 1], dirs[i, 2]
         if not above[i]:
@@ -841,10 +837,13 @@ def bounce_resolve(alive, u, org, dirs, pdf_bsdf, above, tri, t, hu, hv, radianc
                 continue
             for c in range(3):
                 beta[a, c] /= q
-        keep[i] = True
-        P_new[i, 0], P_new[i, 1], P_new[i, 2] = hx, hy, hz
-        Ns_new[i, 0], Ns_new[i, 1], Ns_new[i, 2] = sx_, sy_, sz_
-        Ng_new[i, 0], Ng_new[i, 1], Ng_new[i, 2] = gx, gy, gz
+        j = n_kept
+        kept[j] = i
+        P_new[j, 0], P_new[j, 1], P_new[j, 2] = hx, hy, hz
+        Ns_new[j, 0], Ns_new[j, 1], Ns_new[j, 2] = sx_, sy_, sz_
+        Ng_new[j, 0], Ng_new[j, 1], Ng_new[j, 2] = gx, gy, gz
+        n_kept += 1
+    return n_kept
 
 
 # ----------------------------------------------------------------------------- texel points

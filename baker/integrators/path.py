@@ -295,19 +295,23 @@ class FastPathIntegrator(PathIntegrator):
             return out
         uu = np.zeros((m, max(u.shape[1], 5)))
         uu[:, :u.shape[1]] = u
-        org = np.empty((2 * m, 3), np.float32)
-        dirs = np.empty((2 * m, 3), np.float32)
-        tmax = np.empty(2 * m, np.float32)
-        contrib = np.empty((2 * m, 3))
-        K.nee_rays(np.ascontiguousarray(pts.position, np.float64),
-                   np.ascontiguousarray(pts.normal, np.float64),
-                   np.ascontiguousarray(pts.geo_normal, np.float64), uu, tb.extent, np.ones(m),
-                   not self.lights.empty, *tb.light_args(), *tb.env_args(), org, dirs, tmax, contrib)
-        traced = tmax > 0
-        blocked = self.accel.occluded(org[traced], dirs[traced], tmax[traced])
-        self._count(int(traced.sum()))
-        K.nee_add(out, np.ones((m, 3)), np.arange(m), contrib, blocked, traced)
+        org, dirs, tmax, contrib, src = self._shadow_buffers(m)
+        k = K.nee_rays(np.ascontiguousarray(pts.position, np.float64),
+                       np.ascontiguousarray(pts.normal, np.float64),
+                       np.ascontiguousarray(pts.geo_normal, np.float64), uu, tb.extent, np.ones(m),
+                       not self.lights.empty, *tb.light_args(), *tb.env_args(), org, dirs, tmax,
+                       contrib, src)
+        blocked = self.accel.occluded(org[:k], dirs[:k], tmax[:k])
+        self._count(k)
+        K.nee_add(out, np.ones((m, 3)), np.arange(m), contrib, blocked, src, k)
         return out
+
+    @staticmethod
+    def _shadow_buffers(m: int):
+        """Room for up to two shadow rays per path: org, dirs (2m,3) float32, tmax (2m,)
+        float32, contributions (2m,3), source path (2m,) int64."""
+        return (np.empty((2 * m, 3), np.float32), np.empty((2 * m, 3), np.float32),
+                np.empty(2 * m, np.float32), np.empty((2 * m, 3)), np.empty(2 * m, np.int64))
 
     def _dims(self, settings: PathSettings) -> int:
         from .guide import DIMS
@@ -354,16 +358,12 @@ class FastPathIntegrator(PathIntegrator):
             alpha = g.alpha[obj] if guided else ones[:n]
             u = self._uniforms(sampler, texel[alive], s[alive], 2 + DIMS_PER_VERTEX * depth)
             if has_lights or tb.env_mode:
-                org = np.empty((2 * n, 3), np.float32)
-                dirs = np.empty((2 * n, 3), np.float32)
-                tmax = np.empty(2 * n, np.float32)
-                contrib = np.empty((2 * n, 3))
-                K.nee_rays(P, Ns, Ng, u, tb.extent, alpha, has_lights, *tb.light_args(),
-                           *tb.env_args(), org, dirs, tmax, contrib)
-                traced = tmax > 0
-                blocked = self.accel.occluded(org[traced], dirs[traced], tmax[traced])
-                self._count(int(traced.sum()))
-                K.nee_add(radiance, beta, alive, contrib, blocked, traced)
+                org, dirs, tmax, contrib, src = self._shadow_buffers(n)
+                k = K.nee_rays(P, Ns, Ng, u, tb.extent, alpha, has_lights, *tb.light_args(),
+                               *tb.env_args(), org, dirs, tmax, contrib, src)
+                blocked = self.accel.occluded(org[:k], dirs[:k], tmax[:k])
+                self._count(k)
+                K.nee_add(radiance, beta, alive, contrib, blocked, src, k)
             last = depth == settings.bounces
             if last and tb.env_mode == 0 and not has_emissive:
                 break
@@ -380,18 +380,19 @@ class FastPathIntegrator(PathIntegrator):
                 tri, t, hu, hv = self.accel.intersect(org, dirs)
                 self._count(n)
                 scale = ones[:n]
-            keep = np.empty(n, np.bool_)
+            kept = np.empty(n, np.int64)
             P2, Ns2, Ng2 = np.empty((n, 3)), np.empty((n, 3)), np.empty((n, 3))
-            K.bounce_resolve(alive, u, org, dirs, pdf_b, above, tri, t, hu, hv, radiance, beta, scale,
-                             g_scale, P, Ns, Ng, P2, Ns2, Ng2, keep, depth, settings.rr_depth, last,
-                             has_emissive, tb.entry_of_tri, *tb.light_args(), tb.env_mode, tb.env_color, tb.env_img, tb.env_func, tb.env_to_map,
-                             *tb.surface_args())
+            c = K.bounce_resolve(alive, u, org, dirs, pdf_b, above, tri, t, hu, hv, radiance, beta,
+                                 scale, g_scale, P, Ns, Ng, P2, Ns2, Ng2, kept, depth,
+                                 settings.rr_depth, last, has_emissive, tb.entry_of_tri,
+                                 *tb.light_args(), tb.env_mode, tb.env_color, tb.env_img,
+                                 tb.env_func, tb.env_to_map, *tb.surface_args())
             if last:
                 break
-            k = np.flatnonzero(keep)
-            if not k.size:
+            if not c:
                 break
-            alive, P, Ns, Ng = alive[k], P2[k], Ns2[k], Ng2[k]
+            k = kept[:c]
+            alive, P, Ns, Ng = alive[k], P2[:c], Ns2[:c], Ng2[:c]
             if depth + 1 < g_depth:
                 obj = g.tri_object[tri[k]]
         return radiance
