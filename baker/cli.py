@@ -46,6 +46,9 @@ def _parser() -> argparse.ArgumentParser:
                    help="path vertices whose bounce may aim straight at bright surfaces, the "
                         "fireflies' source (default 0: plain cosine bounces; try 2 where a light "
                         "sits next to a surface)")
+    b.add_argument("--light-selection", choices=("local", "power", "uniform"), default="local",
+                   help="how next-event estimation picks a light: by its irradiance estimated at "
+                        "each point (default), by power, or uniformly")
     b.add_argument("--no-denoise", dest="denoise", action="store_false",
                    help="write the raw Monte Carlo lightmap (by default OpenImageDenoise's lightmap "
                         "filter cleans it, energy kept per chart, and the raw one is kept beside it)")
@@ -118,6 +121,7 @@ def _bake(args) -> int:
         result = bake(source, out=args.out, progress=progress, texels_per_unit=args.texels_per_unit,
                       max_size=args.max_size, samples=args.samples, bounces=args.bounces,
                       seed=args.seed, threads=args.threads, guide_depth=args.guide_depth, denoise=args.denoise,
+                      light_selection=args.light_selection,
                       method=args.method, keep_uvs=args.keep_uvs,
                       adaptive_error=args.adaptive_error, min_samples=args.min_samples,
                       max_memory=None if args.max_memory is None else args.max_memory * 1e9,

@@ -58,6 +58,7 @@ class BakeSettings:
     # (off by default: measured at equal samples it makes the room's and the props' bakes noisier
     #  and only the Cornell box's raw bake better, 20 % vs 24 % RMSE, 2.38 % vs 2.50 % denoised)
     denoise: bool = True  # OpenImageDenoise's lightmap filter, energy kept per chart; the raw bake is kept too
+    light_selection: str = "local"  # local (by irradiance at the point) | power | uniform
 
     def resolved(self) -> "BakeSettings":
         """These settings with the method's default filled in where ``samples`` is None."""
@@ -100,6 +101,11 @@ class BakeSettings:
         if not 0 <= int(self.guide_depth) <= 16:
             bad("guide_depth", f"must be between 0 and 16, got {self.guide_depth}",
                 "use e.g. --guide-depth 1 (0 turns guiding off)", "E-SETTINGS")
+        from .lights import STRATEGIES
+
+        if self.light_selection not in STRATEGIES:
+            bad("light_selection", f"unknown light selection {self.light_selection!r}",
+                f"use one of {', '.join(STRATEGIES)}", "E-SETTINGS")
         if self.method not in ("path", "radiosity"):
             bad("method", f"unknown method {self.method!r}", "use path or radiosity", "E-METHOD")
         if self.method == "radiosity":
@@ -245,7 +251,7 @@ def bake(source=None, *, out: str | Path | None = None, write: bool = True,
     accel = Accel(scene.positions, scene.triangles, threads=cfg.threads)
     try:
         env = Environment(scene)
-        lights = LightSampler(scene)
+        lights = LightSampler(scene, cfg.light_selection)
         warnings = list(repairs)
         if lights.empty and env.black:
             warnings.append("the scene has no light (no lights, emissive materials or world): "

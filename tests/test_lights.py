@@ -251,3 +251,29 @@ def test_grazing_shadow_rays_reach_the_emitter():
     w = v / d[:, None]
     ref = Le * (np.maximum(-w[:, 2], 0) * np.abs(w[:, 2]) / d ** 2).sum() * (0.4 / k) ** 2 / np.pi
     z_within(m[0, 0], se[0, 0] + 1e-3 * ref, ref)
+
+
+def test_light_selection_setting_reaches_the_sampler_and_is_checked():
+    """--light-selection / BakeSettings.light_selection picks the LightSampler strategy (the
+    manifest records it; every strategy estimates the same lightmap); a bad name is refused."""
+    import baker
+    from baker.cli import _parser
+    from baker.errors import SettingsError
+
+    assert _parser().parse_args(["bake"]).light_selection == "local"
+    assert _parser().parse_args(["bake", "--light-selection", "power"]).light_selection == "power"
+    sc = plane_scene([Light("p", "POINT", (1, 1, 1), P, mat4([0, 0, 1.0])),
+                      Light("a", "AREA", (1, 1, 1), 200.0, mat4([1.5, 0, 1.0]), size=0.5)], half=2.0)
+    means = {}
+    for strategy in ("local", "uniform"):
+        res = baker.bake(sc, write=False, texels_per_unit=4, samples=256, bounces=0,
+                         denoise=False, light_selection=strategy)
+        assert res.manifest["settings"]["light_selection"] == strategy
+        f = res.films[0]
+        means[strategy] = (f.mean()[:, 0].sum(), f.variance_of_mean()[:, 0].sum())
+    (a, va), (b, vb) = means["local"], means["uniform"]
+    z_within(a, np.sqrt(va + vb), b)
+    assert va < vb  # the point light right above dominates where it is, the area light elsewhere
+    with pytest.raises(SettingsError) as e:
+        baker.bake(sc, write=False, light_selection="nearest")
+    assert "light_selection" in str(e.value)
