@@ -112,23 +112,66 @@ class _Progress:
             self.bar.close()
 
 
+class _CtrlC:
+    """Ctrl-C while the bake traces asks it to stop after the batches in flight (its cancel
+    callback: it raises Cancelled between batches) instead of raising KeyboardInterrupt into
+    whatever the main thread is doing, which there is waiting on the worker threads' futures
+    (an exception inside that bookkeeping can leave the process unable to exit). In the other
+    stages, or pressed a second time, it interrupts at once."""
+
+    COOPERATIVE = ("bake", "guide")  # stages whose loops poll the cancel callback
+
+    def __init__(self, progress):
+        self.progress, self.stage, self.requested, self.previous = progress, None, False, None
+
+    def __call__(self, stage: str, frac: float) -> None:
+        self.stage = stage
+        self.progress(stage, frac)
+
+    def cancel(self) -> bool:
+        return self.requested
+
+    def _on_sigint(self, signum, frame):
+        if self.requested or self.stage not in self.COOPERATIVE:
+            raise KeyboardInterrupt
+        self.requested = True
+
+    def __enter__(self):
+        import signal
+
+        try:
+            self.previous = signal.signal(signal.SIGINT, self._on_sigint)
+        except ValueError:  # not the main thread: leave Python's handler
+            self.previous = None
+        return self
+
+    def __exit__(self, *exc):
+        import signal
+
+        if self.previous is not None:
+            signal.signal(signal.SIGINT, self.previous)
+
+
 def _bake(args) -> int:
     from .pipeline import bake, bundled_scene
 
     source = args.input if args.input is not None else bundled_scene()
     progress = _Progress(not args.quiet)
+    ctrl_c = _CtrlC(progress)
     try:
-        result = bake(source, out=args.out, progress=progress, texels_per_unit=args.texels_per_unit,
-                      max_size=args.max_size, samples=args.samples, bounces=args.bounces,
-                      seed=args.seed, threads=args.threads, guide_depth=args.guide_depth, denoise=args.denoise,
-                      light_selection=args.light_selection,
-                      method=args.method, keep_uvs=args.keep_uvs,
-                      adaptive_error=args.adaptive_error, min_samples=args.min_samples,
-                      max_memory=None if args.max_memory is None else args.max_memory * 1e9,
-                      max_seconds=args.max_seconds, clamp_world=args.clamp_world,
-                      allow_external_files=args.allow_external_files,
-                      solver=args.solver, tolerance=args.tolerance,
-                      memory_limit=args.memory_limit * 1e9, patch_size=args.patch_size)
+        with ctrl_c:
+            result = bake(
+                source, out=args.out, progress=ctrl_c, cancel=ctrl_c.cancel,
+                texels_per_unit=args.texels_per_unit, max_size=args.max_size,
+                samples=args.samples, bounces=args.bounces, seed=args.seed, threads=args.threads,
+                guide_depth=args.guide_depth, denoise=args.denoise,
+                light_selection=args.light_selection, method=args.method, keep_uvs=args.keep_uvs,
+                adaptive_error=args.adaptive_error, min_samples=args.min_samples,
+                max_memory=None if args.max_memory is None else args.max_memory * 1e9,
+                max_seconds=args.max_seconds, clamp_world=args.clamp_world,
+                allow_external_files=args.allow_external_files, solver=args.solver,
+                tolerance=args.tolerance, memory_limit=args.memory_limit * 1e9,
+                patch_size=args.patch_size)
     finally:
         progress.close()
     if not args.quiet:

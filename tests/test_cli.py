@@ -53,3 +53,28 @@ def test_errors_are_one_line(tmp_path, make, args, code):
 def test_debug_shows_traceback(tmp_path):
     r = run("bake", tmp_path / "missing.obj", "--debug")
     assert r.returncode != 0 and "Traceback" in r.stderr
+
+
+def test_ctrl_c_while_tracing_asks_the_bake_to_stop_and_elsewhere_interrupts():
+    """baker.cli._CtrlC: in the stages that poll the cancel callback the first Ctrl-C only
+    sets it (the bake raises Cancelled between batches); a second one, or one in any other
+    stage, raises KeyboardInterrupt at once. Python's handler is back afterwards."""
+    import signal
+
+    from baker.cli import _CtrlC
+
+    seen = []
+    before = signal.getsignal(signal.SIGINT)
+    with _CtrlC(lambda stage, f: seen.append(stage)) as c:
+        assert signal.getsignal(signal.SIGINT) == c._on_sigint
+        c("charts", 0.5)
+        with pytest.raises(KeyboardInterrupt):
+            c._on_sigint(signal.SIGINT, None)
+        assert not c.cancel()
+        c("bake", 0.1)
+        c._on_sigint(signal.SIGINT, None)
+        assert c.cancel()
+        with pytest.raises(KeyboardInterrupt):
+            c._on_sigint(signal.SIGINT, None)
+    assert seen == ["charts", "bake"]
+    assert signal.getsignal(signal.SIGINT) == before

@@ -49,8 +49,10 @@ def _i64(a):
 
 
 # columns of the packed light table (one row per LightSampler entry): a few arrays, because
-# every array a helper takes costs a reference-count round trip per call, and with the light
-# sampler's thirty arrays that cost more than the sampling itself
+# every array passed to a helper is several machine words copied per call (and, with reference
+# counting, a count round trip); with the sampler's thirty arrays that cost more than the
+# sampling itself (next-event estimation on the props floor: 550 -> 200 ns per vertex, then
+# 90 ns with the helpers compiled without reference counting)
 RAD, POS, AXIS, EX, EY = 0, 3, 6, 9, 12  # (3 columns each)
 RADIUS, COS_HALF, SMOOTH_INV, SX, SY, AREA_, PMF, CDF, LUM, TPMF, TCDF = range(15, 26)
 NF = 26

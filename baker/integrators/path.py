@@ -286,8 +286,6 @@ class FastPathIntegrator(PathIntegrator):
     def direct(self, pts: SurfacePoints, u: np.ndarray) -> np.ndarray:
         """`PathIntegrator.direct`, compiled: the light and world samples of `kernels.nee_rays`
         (u[:, 0:5]), their shadow rays, the unblocked contributions summed. (M,3)."""
-        from . import kernels as K
-
         m = len(u)
         out = np.zeros((m, 3))
         tb = self.tables
@@ -295,23 +293,27 @@ class FastPathIntegrator(PathIntegrator):
             return out
         uu = np.zeros((m, max(u.shape[1], 5)))
         uu[:, :u.shape[1]] = u
-        org, dirs, tmax, contrib, src = self._shadow_buffers(m)
-        k = K.nee_rays(np.ascontiguousarray(pts.position, np.float64),
-                       np.ascontiguousarray(pts.normal, np.float64),
-                       np.ascontiguousarray(pts.geo_normal, np.float64), uu, tb.extent, np.ones(m),
-                       not self.lights.empty, *tb.light_args(), *tb.env_args(), org, dirs, tmax,
-                       contrib, src)
-        blocked = self.accel.occluded(org[:k], dirs[:k], tmax[:k])
-        self._count(k)
-        K.nee_add(out, np.ones((m, 3)), np.arange(m), contrib, blocked, src, k)
+        self._nee(np.ascontiguousarray(pts.position, np.float64),
+                  np.ascontiguousarray(pts.normal, np.float64),
+                  np.ascontiguousarray(pts.geo_normal, np.float64), uu, np.ones(m), out,
+                  np.ones((m, 3)), np.arange(m))
         return out
 
-    @staticmethod
-    def _shadow_buffers(m: int):
-        """Room for up to two shadow rays per path: org, dirs (2m,3) float32, tmax (2m,)
-        float32, contributions (2m,3), source path (2m,) int64."""
-        return (np.empty((2 * m, 3), np.float32), np.empty((2 * m, 3), np.float32),
-                np.empty(2 * m, np.float32), np.empty((2 * m, 3)), np.empty(2 * m, np.int64))
+    def _nee(self, P, Ns, Ng, u, alpha, radiance, beta, alive) -> None:
+        """Next-event estimation at vertices P, Ns, Ng (n,3) of paths alive (n,): the light and
+        world samples of `kernels.nee_rays` (u[:, 0:5], MIS shares alpha (n,)), their shadow
+        rays, radiance[alive] += beta[alive] x the unblocked contributions."""
+        from . import kernels as K
+
+        n = len(P)
+        org, dirs = np.empty((2 * n, 3), np.float32), np.empty((2 * n, 3), np.float32)
+        tmax, contrib, src = np.empty(2 * n, np.float32), np.empty((2 * n, 3)), np.empty(2 * n, np.int64)
+        tb = self.tables
+        k = K.nee_rays(P, Ns, Ng, u, tb.extent, alpha, not self.lights.empty, *tb.light_args(),
+                       *tb.env_args(), org, dirs, tmax, contrib, src)
+        blocked = self.accel.occluded(org[:k], dirs[:k], tmax[:k])
+        self._count(k)
+        K.nee_add(radiance, beta, alive, contrib, blocked, src, k)
 
     def _dims(self, settings: PathSettings) -> int:
         from .guide import DIMS
@@ -358,12 +360,7 @@ class FastPathIntegrator(PathIntegrator):
             alpha = g.alpha[obj] if guided else ones[:n]
             u = self._uniforms(sampler, texel[alive], s[alive], 2 + DIMS_PER_VERTEX * depth)
             if has_lights or tb.env_mode:
-                org, dirs, tmax, contrib, src = self._shadow_buffers(n)
-                k = K.nee_rays(P, Ns, Ng, u, tb.extent, alpha, has_lights, *tb.light_args(),
-                               *tb.env_args(), org, dirs, tmax, contrib, src)
-                blocked = self.accel.occluded(org[:k], dirs[:k], tmax[:k])
-                self._count(k)
-                K.nee_add(radiance, beta, alive, contrib, blocked, src, k)
+                self._nee(P, Ns, Ng, u, alpha, radiance, beta, alive)
             last = depth == settings.bounces
             if last and tb.env_mode == 0 and not has_emissive:
                 break
