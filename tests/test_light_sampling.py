@@ -185,3 +185,17 @@ def test_local_selection_frequencies_and_probabilities():
     # a light behind the receiver only keeps its defensive share
     down = ls.group_probs(p, -n)[0]
     assert np.isclose(down[0], DEFENSIVE * ls.group_pmf[0])
+
+
+def test_local_selection_only_up_to_local_max_lights():
+    """Local selection costs a pass over the analytic lights per vertex: beyond LOCAL_MAX of
+    them, and with a single light, selection is by power."""
+    from baker.lights import LOCAL_MAX
+
+    def lights(k):
+        return tuple(Light(f"p{i}", "POINT", (1, 1, 1), 10.0, mat4([0.1 * i, 0, 1.0])) for i in range(k))
+
+    floor = [quad("floor", (0, 0, 0), 5.0)]
+    assert LightSampler(from_objects(floor, [Material("m")], lights=lights(LOCAL_MAX))).local
+    assert not LightSampler(from_objects(floor, [Material("m")], lights=lights(LOCAL_MAX + 1))).local
+    assert not LightSampler(from_objects(floor, [Material("m")], lights=lights(1))).local
