@@ -151,14 +151,10 @@ def keep_significant(raw: np.ndarray, den: np.ndarray, variance: np.ndarray, fil
     its own (averaged away, the firefly would look significant and be kept).
 
     raw, den, variance: (H,W,3); filled: (H,W) bool. Returns (H,W,3) float64."""
-    from scipy.ndimage import uniform_filter
-
-    f = filled.astype(np.float64)
-    cnt = np.maximum(uniform_filter(f, size, mode="constant"), 1e-12)
     out = den.astype(np.float64).copy()
     for c in range(3):  # per channel: the filter's errors are partly colour shifts
         own = np.maximum(variance[..., c], 0.0)
-        v = np.maximum(own, uniform_filter(np.where(filled, own, 0.0), size, mode="constant") / cnt)
+        v = np.maximum(own, _box_mean(own, filled, size))
         diff = raw[..., c].astype(np.float64) - den[..., c]
         t = np.abs(diff) / np.maximum(np.sqrt(np.maximum(v, 0.0)), 1e-30)
         w = np.where(filled, np.clip((t - TRUST_FROM) / (TRUST_FULL - TRUST_FROM), 0.0, 1.0), 0.0)

@@ -10,6 +10,7 @@ from __future__ import annotations
 import functools
 
 import numpy as np
+from numba import njit
 
 # ----------------------------------------------------------------------------- sequences
 
@@ -76,7 +77,9 @@ def hash_uniform_numpy(keys: np.ndarray, stream: int, dims: int) -> np.ndarray:
     return (x >> np.uint64(11)).astype(np.float64) * (1.0 / (1 << 53))
 
 
-def _splitmix_py(k, stream, out):
+@njit(nogil=True, cache=True)
+def _splitmix(k, stream, out):
+    """out[i, d] = the SplitMix64 uniform of key k[i] (uint64) in dimension d of ``stream``."""
     u = np.uint64
     add = np.empty(out.shape[1], np.uint64)
     for d in range(out.shape[1]):
@@ -93,13 +96,6 @@ def _splitmix_py(k, stream, out):
             out[i, d] = np.float64(np.int64(x >> u(11))) * (1.0 / 9007199254740992.0)
 
 
-def _compile_splitmix():
-    from numba import njit
-
-    return njit(nogil=True, cache=True)(_splitmix_py)
-
-
-_splitmix = _compile_splitmix()
 
 
 class TexelSampler:
