@@ -30,9 +30,10 @@ from numba import njit
 POINT, SPOT, SUN, AREA, TRIANGLE = range(5)
 PI = math.pi
 JIT = dict(nogil=True, cache=True, fastmath=False, error_model="numpy")
-# per-vertex helpers (they allocate nothing): without numba's reference counting, since the
-# count updates on every array passed to a helper cost more than most helpers' own work
-# (a light selection: 58 -> 12 ns)
+# per-vertex helpers and the stage loops (they allocate nothing: a stage's work arrays come
+# from its wrapper): without numba's reference counting, since the count updates on every
+# array passed to a helper cost more than most helpers' own work (a light selection: 58 ->
+# 12 ns; the HDRI's next-event estimation 400 -> 330 ns per vertex)
 HELPER = dict(JIT, _nrt=False)
 
 
@@ -272,17 +273,38 @@ def _apply(x, dx, dy, dz):
 
 
 @njit(**HELPER)
-def _env_eval(mode, color, img, to_map, dx, dy, dz, out):
+def _env_lookup(mode, color, img, u, v, out):
+    """out[:3] = the world's radiance at map coordinates (u, v): bilinear, as Environment.eval."""
     if mode == 1:
         out[0], out[1], out[2] = color[0], color[1], color[2]
         return
-    lx, ly, lz = _apply(to_map, dx, dy, dz)
-    u, v = _dir_to_uv(lx, ly, lz)
     x0, x1, y0, y1, fx, fy = _bilinear_taps(img.shape[0], img.shape[1], u, v)
     for c in range(3):
         top = img[y0, x0, c] * (1.0 - fx) + img[y0, x1, c] * fx
         bot = img[y1, x0, c] * (1.0 - fx) + img[y1, x1, c] * fx
         out[c] = top * (1.0 - fy) + bot * fy
+
+
+@njit(**HELPER)
+def _env_map_pdf(func, u, v, lz):
+    """Solid-angle density of `_env_sample` at map coordinates (u, v), lz = sin(elevation)."""
+    st = math.sqrt(max(0.0, 1.0 - lz * lz))
+    if st <= 0.0:
+        return 0.0
+    h, w = func.shape[0], func.shape[1]
+    col = min(max(int(u * w), 0), w - 1)
+    row = min(max(int((1.0 - v) * h), 0), h - 1)
+    return func[row, col] / (2.0 * PI * PI * max(st, 1e-12))
+
+
+@njit(**HELPER)
+def _env_eval(mode, color, img, to_map, dx, dy, dz, out):
+    if mode == 1:
+        _env_lookup(mode, color, img, 0.0, 0.0, out)
+        return
+    lx, ly, lz = _apply(to_map, dx, dy, dz)
+    u, v = _dir_to_uv(lx, ly, lz)
+    _env_lookup(mode, color, img, u, v, out)
 
 
 @njit(**HELPER)
@@ -292,14 +314,20 @@ def _env_pdf(mode, func, to_map, dx, dy, dz):
     if mode == 1:
         return 1.0 / (4.0 * PI)
     lx, ly, lz = _apply(to_map, dx, dy, dz)
-    st = math.sqrt(max(0.0, 1.0 - lz * lz))
-    if st <= 0.0:
-        return 0.0
     u, v = _dir_to_uv(lx, ly, lz)
-    h, w = func.shape[0], func.shape[1]
-    col = min(max(int(u * w), 0), w - 1)
-    row = min(max(int((1.0 - v) * h), 0), h - 1)
-    return func[row, col] / (2.0 * PI * PI * max(st, 1e-12))
+    return _env_map_pdf(func, u, v, lz)
+
+
+@njit(**HELPER)
+def _env_eval_pdf(mode, color, img, func, to_map, dx, dy, dz, out):
+    """`_env_eval` and `_env_pdf` of one direction (mode 1 or 2), the map lookup done once."""
+    if mode == 1:
+        _env_lookup(mode, color, img, 0.0, 0.0, out)
+        return 1.0 / (4.0 * PI)
+    lx, ly, lz = _apply(to_map, dx, dy, dz)
+    u, v = _dir_to_uv(lx, ly, lz)
+    _env_lookup(mode, color, img, u, v, out)
+    return _env_map_pdf(func, u, v, lz)
 
 
 @njit(**HELPER)
@@ -321,12 +349,12 @@ def _invert(cdf, lo_i, n, u):
 
 @njit(**HELPER)
 def _env_sample(mode, func, marg, cond, from_map, u0, u1):
-    """-> (dx, dy, dz, pdf)"""
+    """-> (dx, dy, dz, pdf, u, v): the direction, its density and (maps) its map coordinates."""
     if mode == 1:
         z = 1.0 - 2.0 * u0
         r = math.sqrt(max(0.0, 1.0 - z * z))
         phi = 2.0 * PI * u1
-        return r * math.cos(phi), r * math.sin(phi), z, 1.0 / (4.0 * PI)
+        return r * math.cos(phi), r * math.sin(phi), z, 1.0 / (4.0 * PI), 0.0, 0.0
     h, w = func.shape[0], func.shape[1]
     row, fy = _invert(marg, 0, h, u1)
     condrow = cond[row]
@@ -340,7 +368,7 @@ def _env_sample(mode, func, marg, cond, from_map, u0, u1):
     st = math.sqrt(max(0.0, 1.0 - lz * lz))
     pdf = func[row, col] / (2.0 * PI * PI * max(st, 1e-12)) if st > 0.0 else 0.0
     dx, dy, dz = _apply(from_map, lx, ly, lz)
-    return dx, dy, dz, pdf
+    return dx, dy, dz, pdf, u, v
 
 
 # ----------------------------------------------------------------------------- lights
@@ -660,18 +688,16 @@ def _triangle_pdf(tri, px, py, pz, nx, ny, nz, wx, wy, wz, dist, entry_of_tri, l
 # ----------------------------------------------------------------------------- stages
 
 
-@njit(**JIT)
-def nee_rays(P, Ns, Ng, u, extent, alpha_v, has_lights, lf, li, lg, count, env_mode, env_color, env_img,
-             env_func, env_marg, env_cond, env_to_map, env_from_map, org, dirs, tmax, contrib, src):
+@njit(**HELPER)
+def _nee_rays(P, Ns, Ng, u, extent, alpha_v, has_lights, lf, li, lg, count, env_mode, env_color,
+              env_img, env_func, env_marg, env_cond, env_to_map, env_from_map, org, dirs, tmax,
+              contrib, src, ls, le, scratch):
     """Up to two shadow rays per path (light, world), only those that need tracing, in path
     order: row k of org/dirs/tmax/contrib is a ray of path src[k]. Returns the number of rows.
     alpha_v (m,): the share of each path's bounce drawn by cosine sampling (1 unless guided):
     the MIS weights use alpha * cos/pi, the bounce's density towards lights and the world,
     which the guide never picks."""
     m = P.shape[0]
-    ls = np.empty(9)
-    le = np.empty(3)
-    scratch = np.empty(int(lg[G_NA]) + 1)
     k = 0
     for i in range(m):
         px, py, pz = P[i, 0], P[i, 1], P[i, 2]
@@ -697,14 +723,14 @@ def nee_rays(P, Ns, Ng, u, extent, alpha_v, has_lights, lf, li, lg, count, env_m
             else:
                 if env_mode == 0:
                     continue
-                wx, wy, wz, pdf = _env_sample(env_mode, env_func, env_marg, env_cond, env_from_map,
-                                              u[i, 3], u[i, 4])
+                wx, wy, wz, pdf, mu, mv = _env_sample(env_mode, env_func, env_marg, env_cond,
+                                                      env_from_map, u[i, 3], u[i, 4])
                 dist = math.inf
                 cos = nx * wx + ny * wy + nz * wz
                 if not (cos > 0.0 and pdf > 0.0 and gx * wx + gy * wy + gz * wz > 0.0):
                     continue
                 c = cos / PI
-                _env_eval(env_mode, env_color, env_img, env_to_map, wx, wy, wz, le)
+                _env_lookup(env_mode, env_color, env_img, mu, mv, le)  # where it was sampled
                 w = _power(pdf, alpha * c) * c / pdf
                 val0, val1, val2 = le[0] * w, le[1] * w, le[2] * w
             side = 1.0 if gx * wx + gy * wy + gz * wz >= 0.0 else -1.0
@@ -729,6 +755,17 @@ def nee_rays(P, Ns, Ng, u, extent, alpha_v, has_lights, lf, li, lg, count, env_m
             src[k] = i
             k += 1
     return k
+
+
+@njit(**JIT)
+def nee_rays(P, Ns, Ng, u, extent, alpha_v, has_lights, lf, li, lg, count, env_mode, env_color, env_img,
+             env_func, env_marg, env_cond, env_to_map, env_from_map, org, dirs, tmax, contrib, src):
+    """`_nee_rays` with its work arrays (which it, compiled without reference counting, cannot
+    allocate). Returns the number of shadow rays."""
+    ls, le, scratch = np.empty(9), np.empty(3), np.empty(int(lg[G_NA]) + 1)
+    return _nee_rays(P, Ns, Ng, u, extent, alpha_v, has_lights, lf, li, lg, count, env_mode,
+                     env_color, env_img, env_func, env_marg, env_cond, env_to_map, env_from_map,
+                     org, dirs, tmax, contrib, src, ls, le, scratch)
 
 
 @njit(**JIT)
@@ -759,13 +796,12 @@ def bounce_rays(P, Ns, Ng, u, extent, org, dirs, pdf_bsdf, above):
         dirs[i, 0], dirs[i, 1], dirs[i, 2] = wx, wy, wz
 
 
-@njit(**JIT)
-def bounce_resolve(alive, u, org, dirs, pdf_bsdf, above, tri, t, hu, hv, radiance, beta, scale, g_scale,
-                   P, Ns, Ng, P_new, Ns_new, Ng_new, kept, depth, rr_depth, last,
-                   has_emissive, entry_of_tri, lf, li, lg, count, env_mode, env_color, env_img,
-                   env_func, env_to_map,
-                   geo_n, corner_n, corner_uv, tri_mat, tri_emission, mat_base, mat_tex,
-                   tex_data, tex_off, tex_h, tex_w):
+@njit(**HELPER)
+def _bounce_resolve(alive, u, org, dirs, pdf_bsdf, above, tri, t, hu, hv, radiance, beta, scale,
+                    g_scale, P, Ns, Ng, P_new, Ns_new, Ng_new, kept, depth, rr_depth, last,
+                    has_emissive, entry_of_tri, lf, li, lg, count, env_mode, env_color, env_img,
+                    env_func, env_to_map, geo_n, corner_n, corner_uv, tri_mat, tri_emission,
+                    mat_base, mat_tex, tex_data, tex_off, tex_h, tex_w, le, alb, scratch):
     """World / emission found by the bounce (MIS), then move to the hit, albedo, roulette.
     pdf_bsdf[i]: the solid-angle density the bounce was drawn with (cos/pi, or the guide's
     mixture); scale[i]: (cos/pi) / pdf_bsdf[i], which the throughput takes with the albedo;
@@ -774,9 +810,6 @@ def bounce_resolve(alive, u, org, dirs, pdf_bsdf, above, tri, t, hu, hv, radianc
     P_new[j], Ns_new[j], Ng_new[j]."""
     m = alive.shape[0]
     n_kept = 0
-    le = np.empty(3)
-    alb = np.empty(3)
-    scratch = np.empty(int(lg[G_NA]) + 1)
     for i in range(m):
         a = alive[i]
         wx, wy, wz = dirs[i, 0], dirs[i, 1], dirs[i, 2]
@@ -785,9 +818,9 @@ def bounce_resolve(alive, u, org, dirs, pdf_bsdf, above, tri, t, hu, hv, radianc
         h = tri[i]
         if h < 0:
             if env_mode != 0:
-                _env_eval(env_mode, env_color, env_img, env_to_map, wx, wy, wz, le)
+                pe = _env_eval_pdf(env_mode, env_color, env_img, env_func, env_to_map, wx, wy, wz, le)
                 # scale: cos/pi over the density drawn with (1 without a guide)
-                w = _power(pdf_bsdf[i], _env_pdf(env_mode, env_func, env_to_map, wx, wy, wz)) * scale[i]
+                w = _power(pdf_bsdf[i], pe) * scale[i]
                 for c in range(3):
                     radiance[a, c] += beta[a, c] * le[c] * w
             continue
@@ -846,6 +879,23 @@ def bounce_resolve(alive, u, org, dirs, pdf_bsdf, above, tri, t, hu, hv, radianc
         Ng_new[j, 0], Ng_new[j, 1], Ng_new[j, 2] = gx, gy, gz
         n_kept += 1
     return n_kept
+
+
+@njit(**JIT)
+def bounce_resolve(alive, u, org, dirs, pdf_bsdf, above, tri, t, hu, hv, radiance, beta, scale, g_scale,
+                   P, Ns, Ng, P_new, Ns_new, Ng_new, kept, depth, rr_depth, last,
+                   has_emissive, entry_of_tri, lf, li, lg, count, env_mode, env_color, env_img,
+                   env_func, env_to_map,
+                   geo_n, corner_n, corner_uv, tri_mat, tri_emission, mat_base, mat_tex,
+                   tex_data, tex_off, tex_h, tex_w):
+    """`_bounce_resolve` with its work arrays. Returns the number of paths that go on."""
+    le, alb, scratch = np.empty(3), np.empty(3), np.empty(int(lg[G_NA]) + 1)
+    return _bounce_resolve(alive, u, org, dirs, pdf_bsdf, above, tri, t, hu, hv, radiance, beta,
+                           scale, g_scale, P, Ns, Ng, P_new, Ns_new, Ng_new, kept, depth,
+                           rr_depth, last, has_emissive, entry_of_tri, lf, li, lg, count,
+                           env_mode, env_color, env_img, env_func, env_to_map, geo_n, corner_n,
+                           corner_uv, tri_mat, tri_emission, mat_base, mat_tex, tex_data,
+                           tex_off, tex_h, tex_w, le, alb, scratch)
 
 
 # ----------------------------------------------------------------------------- texel points
