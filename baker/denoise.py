@@ -10,8 +10,8 @@ corrects both:
    output is further from converged Cycles than the raw bake) and shifts clean texels (up to
    2 %, partly between colour channels, on a nearly noise-free bake under a point light).
    Each texel becomes the blend of raw and filtered with the least expected squared error,
-   the filter's error estimated from how far it moved the texel's neighbourhood and chart
-   beyond their noise (`blend_by_error`), and where raw and filtered still differ by more
+   the filter's error estimated from how far it moved the texel's neighbourhood beyond its
+   noise (`blend_by_error`), and where raw and filtered still differ by more
    than 2-4 raw standard deviations the raw texel is kept (`keep_significant`).
 2. It treats the rare bright samples as noise and drops their energy: 0.5-2 % too dark per
    object. The atlas, then each chart (8-connected run of baked texels) in it, is rescaled,
@@ -107,6 +107,13 @@ def _box_mean(a: np.ndarray, filled: np.ndarray, size: int) -> np.ndarray:
     return uniform_filter(np.where(filled, a, 0.0), size, mode="constant") / np.maximum(cnt, 1e-12)
 
 
+def _texel_noise(variance: np.ndarray, filled: np.ndarray, size: int) -> np.ndarray:
+    """(H,W) float64: the larger of each texel's variance of the mean (H,W) and its average
+    over ``size`` x ``size`` baked texels (see `keep_significant`)."""
+    own = np.maximum(variance.astype(np.float64), 0.0)
+    return np.maximum(own, _box_mean(own, filled, size))
+
+
 def blend_by_error(raw: np.ndarray, den: np.ndarray, variance: np.ndarray, filled: np.ndarray,
                    size: int = 3, noise_size: int = 5) -> np.ndarray:
     """The per-texel blend of the two estimates with the least expected squared error.
@@ -127,8 +134,7 @@ def blend_by_error(raw: np.ndarray, den: np.ndarray, variance: np.ndarray, fille
     raw, den, variance: (H,W,3); filled: (H,W) bool. Returns (H,W,3) float64."""
     out = den.astype(np.float64).copy()
     for c in range(3):
-        own = np.maximum(variance[..., c].astype(np.float64), 0.0)
-        s2 = np.maximum(own, _box_mean(own, filled, noise_size))
+        s2 = _texel_noise(variance[..., c], filled, noise_size)
         d = raw[..., c].astype(np.float64) - den[..., c]
         b2 = np.maximum(_box_mean(d * d - s2, filled, size), 0.0)
         w = np.where(filled, b2 / np.maximum(b2 + s2, 1e-300), 0.0)
@@ -153,8 +159,7 @@ def keep_significant(raw: np.ndarray, den: np.ndarray, variance: np.ndarray, fil
     raw, den, variance: (H,W,3); filled: (H,W) bool. Returns (H,W,3) float64."""
     out = den.astype(np.float64).copy()
     for c in range(3):  # per channel: the filter's errors are partly colour shifts
-        own = np.maximum(variance[..., c], 0.0)
-        v = np.maximum(own, _box_mean(own, filled, size))
+        v = _texel_noise(variance[..., c], filled, size)
         diff = raw[..., c].astype(np.float64) - den[..., c]
         t = np.abs(diff) / np.maximum(np.sqrt(np.maximum(v, 0.0)), 1e-30)
         w = np.where(filled, np.clip((t - TRUST_FROM) / (TRUST_FULL - TRUST_FROM), 0.0, 1.0), 0.0)

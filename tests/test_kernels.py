@@ -157,9 +157,6 @@ def test_environment_matches_reference():
                                                tb.env_from_map, u[i, 0], u[i, 1])
         assert np.allclose([dx, dy, dz], d_ref[i], atol=1e-9)
         assert np.isclose(pdf, pdf_ref[i], rtol=1e-9)
-        assert np.isclose(K._env_pdf(tb.env_mode, tb.env_func, tb.env_to_map, dx, dy, dz), pdf_ref[i], rtol=1e-6)
-        K._env_eval(tb.env_mode, tb.env_color, tb.env_img, tb.env_to_map, dx, dy, dz, le)
-        assert np.allclose(le, env.eval(d_ref[i:i + 1])[0], rtol=1e-9)
         K._env_lookup(tb.env_mode, tb.env_color, tb.env_img, mu, mv, le)  # at the sampled (u, v)
         assert np.allclose(le, env.eval(d_ref[i:i + 1])[0], rtol=1e-9)
         pe = K._env_eval_pdf(tb.env_mode, tb.env_color, tb.env_img, tb.env_func, tb.env_to_map,

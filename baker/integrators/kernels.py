@@ -298,29 +298,9 @@ def _env_map_pdf(func, u, v, lz):
 
 
 @njit(**HELPER)
-def _env_eval(mode, color, img, to_map, dx, dy, dz, out):
-    if mode == 1:
-        _env_lookup(mode, color, img, 0.0, 0.0, out)
-        return
-    lx, ly, lz = _apply(to_map, dx, dy, dz)
-    u, v = _dir_to_uv(lx, ly, lz)
-    _env_lookup(mode, color, img, u, v, out)
-
-
-@njit(**HELPER)
-def _env_pdf(mode, func, to_map, dx, dy, dz):
-    if mode == 0:
-        return 0.0
-    if mode == 1:
-        return 1.0 / (4.0 * PI)
-    lx, ly, lz = _apply(to_map, dx, dy, dz)
-    u, v = _dir_to_uv(lx, ly, lz)
-    return _env_map_pdf(func, u, v, lz)
-
-
-@njit(**HELPER)
 def _env_eval_pdf(mode, color, img, func, to_map, dx, dy, dz, out):
-    """`_env_eval` and `_env_pdf` of one direction (mode 1 or 2), the map lookup done once."""
+    """out[:3] = the world's radiance in direction d (mode 1 or 2); returns the density
+    `_env_sample` draws d with: Environment.eval and .pdf, the map lookup done once."""
     if mode == 1:
         _env_lookup(mode, color, img, 0.0, 0.0, out)
         return 1.0 / (4.0 * PI)
