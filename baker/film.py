@@ -1,4 +1,8 @@
-"""Per-texel accumulators: sum, sum of squares and count, so every texel has a variance."""
+"""Per-texel accumulators: sum, sum of squares and count, so every texel has a variance.
+
+A split film also keeps the two parts of every sample apart -- direct (what the path found at
+its first vertex: next-event estimates and what the first bounce hit) and indirect (the rest)
+-- each with its own variance, so the denoiser can treat them differently."""
 
 from __future__ import annotations
 
@@ -10,20 +14,32 @@ from numba import njit
 
 @dataclass
 class Film:
-    """sum, sum_sq: (N,3) float64; count: (N,) int64 — one row per texel."""
+    """sum, sum_sq: (N,3) float64; count: (N,) int64 — one row per texel. direct, indirect:
+    the films of the two parts of the same samples (a split film), else None."""
 
     sum: np.ndarray
     sum_sq: np.ndarray
     count: np.ndarray
+    direct: "Film | None" = None
+    indirect: "Film | None" = None
 
     @classmethod
-    def zeros(cls, n: int) -> "Film":
-        return cls(np.zeros((n, 3)), np.zeros((n, 3)), np.zeros(n, np.int64))
+    def zeros(cls, n: int, split: bool = False) -> "Film":
+        parts = (cls.zeros(n), cls.zeros(n)) if split else (None, None)
+        return cls(np.zeros((n, 3)), np.zeros((n, 3)), np.zeros(n, np.int64), *parts)
 
-    def add(self, texel: np.ndarray, value: np.ndarray) -> None:
-        """Accumulate one sample per row: texel (M,) indices, value (M,3)."""
-        _add(self.sum, self.sum_sq, self.count, np.ascontiguousarray(texel, np.int64),
-             np.ascontiguousarray(value, np.float64))
+    def add(self, texel: np.ndarray, value: np.ndarray, direct: np.ndarray | None = None) -> None:
+        """Accumulate one sample per row: texel (M,) indices, value (M,3); direct (M,3): the
+        direct part of each value (a split film needs it; indirect = value - direct)."""
+        texel = np.ascontiguousarray(texel, np.int64)
+        value = np.ascontiguousarray(value, np.float64)
+        _add(self.sum, self.sum_sq, self.count, texel, value)
+        if self.direct is not None:
+            if direct is None:
+                raise ValueError("a split film needs the direct part of every sample")
+            direct = np.ascontiguousarray(direct, np.float64)
+            _add(self.direct.sum, self.direct.sum_sq, self.direct.count, texel, direct)
+            _add(self.indirect.sum, self.indirect.sum_sq, self.indirect.count, texel, value - direct)
 
     def mean(self) -> np.ndarray:
         return self.sum / np.maximum(self.count, 1)[:, None]

@@ -302,28 +302,27 @@ def bake(source=None, *, out: str | Path | None = None, write: bool = True,
                 say("bake", done[0] / max(total, 1))
 
             say("bake", done[0] / max(total, 1))
-            film = integ.render(len(idx), keys, points, ps, progress=tick, cancel=cancel)
-            w, h = tx.width, tx.height
-            img = np.zeros((h * w, 3), np.float32)
-            img[tx.pixel[idx]] = film.mean()
-            filled = np.zeros(h * w, bool)
-            filled[tx.pixel[idx]] = True
-            img, filled = img.reshape(h, w, 3), filled.reshape(h, w)
-            if cfg.dilate:
-                img, _ = dilate(img, filled, cfg.dilate)
-            images.append(img)
+            film = integ.render(len(idx), keys, points, ps, progress=tick, cancel=cancel,
+                                split=cfg.denoise)
+            images.append(_atlas_image(tx, film.mean(), cfg.dilate))
             films.append(film)
-            var = np.zeros((h * w, 3), np.float32)
-            var[tx.pixel[idx]] = film.variance_of_mean()
-            variances.append(var.reshape(h, w, 3))
+            variances.append(_atlas_image(tx, film.variance_of_mean()))
         raw = []
         if cfg.denoise:
-            from .denoise import denoise_atlas
+            from .denoise import denoise_atlas, denoise_split, qmc_gain
 
             say("denoise", 0.0)
-            raw = images
-            images = [denoise_atlas(img, tx.valid_mask(), var, cfg.dilate)
-                      for img, tx, var in zip(raw, texel_sets, variances)]
+            raw, images = images, []
+            for tx, img, var, f in zip(texel_sets, raw, variances, films):
+                if getattr(f, "direct", None) is None:  # radiosity
+                    images.append(denoise_atlas(img, tx.valid_mask(), var, cfg.dilate))
+                    continue
+                d, ind = f.direct, f.indirect
+                gain = qmc_gain(np.maximum(d.count, 1))[:, None]
+                images.append(denoise_split(
+                    _atlas_image(tx, d.mean(), cfg.dilate), _atlas_image(tx, d.variance_of_mean() / gain),
+                    _atlas_image(tx, ind.mean(), cfg.dilate), _atlas_image(tx, ind.variance_of_mean()),
+                    tx.valid_mask(), cfg.dilate))
         say("post", 1.0)
         seconds = time.perf_counter() - t0
         marks = sorted(stage_start.items(), key=lambda kv: kv[1]) + [("end", time.perf_counter())]
@@ -359,6 +358,20 @@ def bake(source=None, *, out: str | Path | None = None, write: bool = True,
 
 
 SECONDS_PER_RAY = 8e-7  # one core, compiled kernels and Embree together (Cornell box, measured)
+
+
+def _atlas_image(tx, values: np.ndarray, rings: int = 0) -> np.ndarray:
+    """(H,W,3) float32 image of one atlas: values (V,3), one row per valid texel of ``tx`` in
+    order, at their pixels; 0 elsewhere, or, with ``rings``, the gutters dilated that far."""
+    from .post import dilate
+
+    idx = np.flatnonzero(tx.valid)
+    out = np.zeros((tx.height * tx.width, 3), np.float32)
+    out[tx.pixel[idx]] = values
+    out = out.reshape(tx.height, tx.width, 3)
+    if rings:
+        out, _ = dilate(out, tx.valid_mask(), rings)
+    return out
 
 
 def _plan_guide(scene, atlas, integ, texel_sets, texel_points, cfg, cancel):

@@ -2,11 +2,13 @@
 the chart energy it must not lose, and its place in the bake's outputs."""
 
 import numpy as np
+import pytest
 import baker
 from baker.pipeline import BakeSettings
 from baker.denoise import blend_by_error, chart_labels, denoise_atlas, keep_significant, restore_energy
 from baker.io import read_exr
 
+from _scenes import mat4
 from test_pipeline import point_over_plane
 
 
@@ -153,3 +155,84 @@ def test_denoise_setting_and_flag():
     assert _parser().parse_args(["bake", "--no-denoise"]).denoise is False
     assert _parser().parse_args(["bake"]).denoise is True
     assert BakeSettings().denoise is True
+
+
+def test_split_film_keeps_the_direct_and_indirect_parts_of_the_same_samples():
+    from baker.film import Film
+
+    rng = np.random.default_rng(5)
+    texel = rng.integers(0, 7, 500)
+    direct, rest = rng.random((500, 3)), rng.random((500, 3)) ** 3
+    f, whole = Film.zeros(7, split=True), Film.zeros(7)
+    f.add(texel[:200], direct[:200] + rest[:200], direct[:200])
+    f.add(texel[200:], direct[200:] + rest[200:], direct[200:])
+    whole.add(texel, direct + rest)
+    assert np.allclose(f.sum, whole.sum) and np.array_equal(f.count, whole.count)
+    assert np.allclose(f.direct.mean() + f.indirect.mean(), f.mean())
+    for part, vals in ((f.direct, direct), (f.indirect, rest)):
+        t = 3
+        assert np.allclose(part.variance_of_mean()[t], vals[texel == t].var(0, ddof=1) / (texel == t).sum())
+    assert whole.direct is None
+    with pytest.raises(ValueError, match="direct part"):
+        f.add(texel, direct)
+
+
+def test_qmc_gain_grows_with_samples_from_one():
+    from baker.denoise import qmc_gain
+
+    g = qmc_gain(np.array([1, 16, 32, 128, 512]))
+    assert g[0] == g[1] == g[2] == 1.0 and np.allclose(g[3:], [2.0, 4.0])
+
+
+def test_denoise_split_keeps_the_direct_detail_one_filter_blurs():
+    """Thin contact shadows in a clean direct part and a smooth, noisy indirect part (the
+    floor of props): filtering the parts apart keeps the shadows, filtering their sum blurs
+    them (OIDN takes the lines for noise) -- the split is closer to the truth (3.5 % vs 5.6 %,
+    raw 12 %), and the
+    chart sums hold."""
+    from baker.denoise import denoise_split
+    from baker.post import dilate
+
+    rng = np.random.default_rng(6)
+    filled = _two_charts()
+    x = np.arange(96)
+    lines = np.where((x % 9 < 2)[None, :, None], 0.15, 1.0) * np.ones((64, 1, 3))  # 2-texel shadows
+    d_true = np.where(filled[..., None], lines, 0.0)
+    i_true = 0.3 * _truth(filled)
+    d_sd, i_sd = 0.02 * d_true, 0.25 * i_true + 0.01
+    d_raw = (d_true + rng.normal(size=d_true.shape) * d_sd).clip(0)
+    i_raw = (i_true + rng.normal(size=i_true.shape) * i_sd).clip(0)
+    grow = lambda img: dilate(img.astype(np.float32), filled, 4)[0]  # noqa: E731
+    split = denoise_split(grow(d_raw), d_sd ** 2, grow(i_raw), i_sd ** 2, filled, rings=2)
+    one = denoise_atlas(grow(d_raw + i_raw), filled, d_sd ** 2 + i_sd ** 2, rings=2)
+    truth = d_true + i_true
+    rel = lambda img: np.sqrt(np.mean((img[filled] / truth[filled] - 1) ** 2))  # noqa: E731
+    assert rel(split) < 0.75 * min(rel(one), rel(d_raw + i_raw)), (rel(split), rel(one), rel(d_raw + i_raw))
+    for m in (filled & (x < 47), filled & (x > 47)):
+        assert np.all(np.abs(split[m].sum(0) / truth[m].sum(0) - 1) < 0.01)
+    assert (split[2, 10] > 0).all() and (split[0, 0] == 0).all()
+
+
+def test_denoised_path_bake_filters_its_direct_and_indirect_parts_apart():
+    """The path tracer's denoised bake keeps a split film (its parts add up to the raw bake)
+    and its lightmap is denoise_split of the parts, the direct variance divided by qmc_gain."""
+    from baker.denoise import denoise_split, qmc_gain
+    from baker.pipeline import _atlas_image
+
+    from _scenes import box_inside
+    from baker.scene import Light, from_objects
+
+    box = from_objects([box_inside("room")], [baker.scene.Material("grey", (0.7, 0.7, 0.7))],
+                       lights=(Light("bulb", "POINT", (1, 1, 1), 50.0, mat4([0.2, -0.1, 0.3])),))
+    res = baker.bake(box, write=False, samples=32, texels_per_unit=12)
+    f, tx = res.films[0], res.texels[0]
+    assert f.direct is not None and f.direct.count.min() == 32
+    assert np.allclose(f.direct.mean() + f.indirect.mean(), f.mean())
+    assert f.indirect.mean().sum() > 0.5 * f.direct.mean().sum()  # albedo 0.7: mostly bounced
+    d, i = f.direct, f.indirect
+    again = denoise_split(_atlas_image(tx, d.mean(), 4), _atlas_image(tx, d.variance_of_mean() / qmc_gain(32)),
+                          _atlas_image(tx, i.mean(), 4), _atlas_image(tx, i.variance_of_mean()),
+                          tx.valid_mask(), 4)
+    assert np.allclose(again, res.lightmaps[0], rtol=1e-6, atol=1e-7)
+    raw = baker.bake(point_over_plane(), write=False, samples=32, denoise=False)
+    assert raw.films[0].direct is None

@@ -69,6 +69,35 @@ def test_trace_matches_reference(bounces):
     assert ref.sum() > 0
 
 
+@pytest.mark.parametrize("fast", [False, True])
+def test_direct_part_is_what_the_first_vertex_found(fast):
+    """trace(direct_out=...) hands back the direct part of each path: exactly what a
+    direct-only trace (bounces=0) of the same samples finds -- the first vertex's next-event
+    estimates and what its bounce hit (the world, an emitter) -- and the rest is >= 0."""
+    sc = cornell_with_everything()
+    atlas = build_atlas(sc)
+    sc = sc.with_lightmap_uvs(atlas.uvs, atlas.object_atlas)
+    tx = rasterize(sc, atlas, 0)
+    idx = np.arange(0, len(tx), max(1, len(tx) // 2000))
+    spp = 4
+    texel = np.repeat(np.arange(len(idx)), spp)
+    s = np.tile(np.arange(spp), len(idx))
+    sampler = TexelSampler(idx.astype(np.int64), spp, 2 + 8 * 5, seed=3)
+    pos, nrm, _ = sample_points(sc, atlas, tx.take(idx[texel]), sampler.get(texel, s, 0, 2))
+    pts = SurfacePoints(pos.astype(np.float64), nrm.astype(np.float64),
+                        tx.geo_normal[idx[texel]].astype(np.float64))
+    acc = Accel(sc.positions, sc.triangles, threads=1)
+    cls = FastPathIntegrator if fast else PathIntegrator
+    integ = cls(sc, acc, LightSampler(sc), Environment(sc))
+    direct = np.full((len(texel), 3), np.nan)
+    full = integ.trace(pts, sampler, texel, s, PathSettings(samples=spp, bounces=4), direct)
+    only = integ.trace(pts, sampler, texel, s, PathSettings(samples=spp, bounces=0))
+    assert np.allclose(direct, only, rtol=1e-12, atol=0)
+    assert (full - direct >= -1e-12).all() and (full - direct).sum() > 0.05 * full.sum()
+    d0 = np.full((len(texel), 3), np.nan)
+    assert np.array_equal(integ.trace(pts, sampler, texel, s, PathSettings(samples=spp, bounces=0), d0), d0)
+
+
 def test_direct_light_matches_reference_for_all_emitters_and_each_alone():
     """FastPathIntegrator.direct (nee_rays + shadow rays) = PathIntegrator.direct, also for
     the per-emitter views radiosity builds (one light, the world alone)."""

@@ -129,15 +129,21 @@ class PathIntegrator:
         return out
 
     def trace(self, pts: SurfacePoints, sampler: TexelSampler, texel: np.ndarray, s: np.ndarray,
-              settings: PathSettings) -> np.ndarray:
-        """(M,3) one-sample estimate per path starting at ``pts`` (texel[i], sample s[i])."""
+              settings: PathSettings, direct_out: np.ndarray | None = None) -> np.ndarray:
+        """(M,3) one-sample estimate per path starting at ``pts`` (texel[i], sample s[i]).
+        direct_out (M,3), if given, receives each estimate's direct part: what the path found
+        at its first vertex (next-event estimates, and what the first bounce hit)."""
         m = len(texel)
         radiance = np.zeros((m, 3))
         beta = np.ones((m, 3))
         alive = np.arange(m)
         p = pts
         emissive_scene = len(self.lights.emissive_triangles) > 0
+        if direct_out is not None:
+            direct_out[:] = 0.0
         for depth in range(settings.bounces + 1):
+            if depth == 1 and direct_out is not None:
+                direct_out[:] = radiance
             d0 = 2 + DIMS_PER_VERTEX * depth
             u = sampler.get(texel[alive], s[alive], d0, DIMS_PER_VERTEX)
             radiance[alive] += beta[alive] * self.direct(p, u[:, :5])
@@ -183,18 +189,21 @@ class PathIntegrator:
             if not alive.size:
                 break
             p = SurfacePoints(hit, ns, ng)
+        if direct_out is not None and depth == 0:
+            direct_out[:] = radiance
         return radiance
 
     # ------------------------------------------------------------------ driver
 
     def render(self, num_texels: int, keys: np.ndarray, points: Callable, settings: PathSettings,
                progress: Callable[[int], None] | None = None,
-               cancel: Callable[[], bool] | None = None) -> Film:
+               cancel: Callable[[], bool] | None = None, split: bool = False) -> Film:
         """Integrate up to ``settings.samples`` paths for each of ``num_texels`` texels.
 
         keys: (N,) int64 stable texel identities (seed the per-texel sequences)
         points(texel (M,), jitter (M,2)) -> SurfacePoints for jittered points on those texels
         progress(n): called with the number of paths just finished.
+        split: a split film (`Film`: the direct and indirect parts kept apart too).
 
         Adaptive sampling: a pilot of ``min_samples`` paths per texel estimates each texel's
         relative variance, which sets how many paths it needs for ``adaptive_error`` (a power of
@@ -204,7 +213,7 @@ class PathIntegrator:
         converged and stop low). Texels are judged on their own samples only, so the result
         does not depend on threads or batching.
         """
-        film = Film.zeros(num_texels)
+        film = Film.zeros(num_texels, split)
         spp = int(settings.samples)
         dims = self._dims(settings)
         everything = np.arange(num_texels)
@@ -240,7 +249,8 @@ class PathIntegrator:
             texel = np.repeat(tex, n)
             s = np.tile(np.arange(s0, s0 + n), len(tex))
             jitter = sampler.get(texel, s, 0, 2)
-            return texel, self.trace(points(texel, jitter), sampler, texel, s, settings)
+            direct = np.empty((len(texel), 3)) if film.direct is not None else None
+            return texel, self.trace(points(texel, jitter), sampler, texel, s, settings, direct), direct
 
         # batches run concurrently (Embree and the compiled kernels release the GIL) but are
         # added to the film in order, so the result does not depend on the thread count
@@ -260,8 +270,8 @@ class PathIntegrator:
 
     @staticmethod
     def _accumulate(film, future, progress):
-        texel, value = future.result()
-        film.add(texel, value)
+        texel, value, direct = future.result()
+        film.add(texel, value, direct)
         if progress is not None:
             progress(len(texel))
 
@@ -334,7 +344,7 @@ class FastPathIntegrator(PathIntegrator):
         return out
 
     def trace(self, pts: SurfacePoints, sampler: TexelSampler, texel: np.ndarray, s: np.ndarray,
-              settings: PathSettings) -> np.ndarray:
+              settings: PathSettings, direct_out: np.ndarray | None = None) -> np.ndarray:
         from . import kernels as K
         from .guide import DIMS
 
@@ -354,7 +364,11 @@ class FastPathIntegrator(PathIntegrator):
         obj = g.tri_object[pts.triangle] if g is not None else None  # each vertex's object
         ones = np.ones(m)
         g_d0 = super()._dims(settings)
+        if direct_out is not None:
+            direct_out[:] = 0.0
         for depth in range(settings.bounces + 1):
+            if depth == 1 and direct_out is not None:
+                direct_out[:] = radiance
             n = len(alive)
             guided = depth < g_depth
             alpha = g.alpha[obj] if guided else ones[:n]
@@ -392,6 +406,8 @@ class FastPathIntegrator(PathIntegrator):
             alive, P, Ns, Ng = alive[k], P2[:c], Ns2[:c], Ng2[:c]
             if depth + 1 < g_depth:
                 obj = g.tri_object[tri[k]]
+        if direct_out is not None and depth == 0:
+            direct_out[:] = radiance
         return radiance
 
     def _guided_bounce(self, g, P, Ns, Ng, obj, u, ug, org, dirs, pdf_cos, above):
