@@ -24,9 +24,10 @@ corrects both:
 The path tracer's bakes are filtered in two parts (`denoise_split`): the direct light (what
 each path found at its first vertex), which holds the sharp detail and is clean, and the
 indirect light, smooth and noisy; each with its own variance, the direct one corrected for
-the stratification of its samples (`qmc_gain`). Against converged Cycles at 128 paths this
-takes the props floor from 2.7 to 2.4 % RMSE, the room lit through a door from 4.1 to 3.5 %,
-the Cornell box from 2.55 to 2.1 %.
+the stratification of its samples (measured on each bake). Against converged Cycles at 128
+paths this (with the blend's margin) takes the props floor from 2.7 to 2.0 % RMSE, the room
+lit through a door from 4.1 to 3.5 %, the HDRI courtyard from 1.17 to 1.05 %, the Cornell
+box from 2.55 to 2.0 %.
 
 The filter sees the dilated image (gutters hold their own chart's values, so it does not
 pull black in at chart borders); afterwards the gutters are dilated again from the
@@ -121,29 +122,34 @@ def _texel_noise(variance: np.ndarray, filled: np.ndarray, size: int) -> np.ndar
     return np.maximum(own, _box_mean(own, filled, size))
 
 
+BLEND_MARGIN = 2.0  # the filter's squared error counts where it exceeds this many times the noise
+
+
 def blend_by_error(raw: np.ndarray, den: np.ndarray, variance: np.ndarray, filled: np.ndarray,
                    size: int = 3, noise_size: int = 5) -> np.ndarray:
     """The per-texel blend of the two estimates with the least expected squared error.
 
     raw is unbiased with variance s^2 (the texel's own variance of the mean, or its
     ``noise_size`` x ``noise_size`` average if larger: see `keep_significant`); the filtered
-    value has an unknown error b, and E[(raw - den)^2] = b^2 + s^2, so b^2 is estimated as
-    the ``size`` x ``size`` average of (raw - den)^2 - s^2 (>= 0), and each texel becomes
-    den + b^2 / (b^2 + s^2) (raw - den), channel by channel.
+    value has an unknown error b, and E[(raw - den)^2] = b^2 + s^2, so b^2 is estimated from
+    the ``size`` x ``size`` averages of (raw - den)^2 and s^2, and each texel becomes
+    den + b^2 / (b^2 + s^2) (raw - den), channel by channel. A 3 x 3 average of squares is
+    itself noisy (for b = 0 it exceeds s^2 by half of s^2 at random): only what stands
+    ``BLEND_MARGIN`` times the averaged s^2 above it counts as the filter's error, or the
+    blend would take raw noise back where the filter was right.
     Where the filter smooths real detail (the contact shadows of a floor of props, a sun
     patch's edge) the raw texels come back; where it only removed noise, it stays. Measured
-    (the texels' RMSE against converged Cycles; raw / filter alone / before / with this): props
-    floor at 128 paths 2.7 / 3.5 / 3.0 / 2.7 %, at 512 paths 1.5 / - / 2.2 / 1.8 %; room lit
-    through a door 14 / 6.4 / 4.6 / 4.1 %; Cornell box 24 / 2.6 / 2.5 / 2.6 %. (Adding the
-    chart's average as a floor under b^2 helped the props at 512 paths a little, but a chart
-    with one strong edge then gets half its texels from the raw bake.)
+    on split bakes (`denoise_split`: RMSE against converged Cycles at 128 paths, margin 1 /
+    2): props floor 1.95 / 1.99 %, room lit through a door 3.84 / 3.47 %, HDRI courtyard 1.18 /
+    1.05 %, Cornell box 2.09 / 2.02 %.
 
     raw, den, variance: (H,W,3); filled: (H,W) bool. Returns (H,W,3) float64."""
     out = den.astype(np.float64).copy()
     for c in range(3):
         s2 = _texel_noise(variance[..., c], filled, noise_size)
         d = raw[..., c].astype(np.float64) - den[..., c]
-        b2 = np.maximum(_box_mean(d * d - s2, filled, size), 0.0)
+        b2 = np.maximum(_box_mean(d * d, filled, size) - BLEND_MARGIN * _box_mean(s2, filled, size),
+                        0.0)
         w = np.where(filled, b2 / np.maximum(b2 + s2, 1e-300), 0.0)
         out[..., c] += w * d
     return out
@@ -207,28 +213,17 @@ def denoise_atlas(image: np.ndarray, filled: np.ndarray, variance: np.ndarray | 
     return out
 
 
-def qmc_gain(samples: np.ndarray) -> np.ndarray:
-    """How many times a texel's sample variance over-states the squared error of its direct
-    light, by the number of samples it took (array). The samples are stratified (Sobol), and
-    for direct light (a few dimensions; the integrand is discontinuous only at shadow edges)
-    the error falls about as n^-0.75, not as the n^-0.5 the sample variance assumes. Measured
-    (direct-light bakes against a 4096-sample one): props floor 3.0 / 5.9 / 10 at 32 / 128 /
-    512 samples, room lit through a door 1.2 / 3.2 / 3.9; this takes sqrt(n / 32), at or
-    below both, so it never makes a noisy texel look cleaner than it is on those scenes."""
-    return np.maximum(1.0, np.sqrt(np.asarray(samples, np.float64) / 32.0))
-
-
 def denoise_split(direct: np.ndarray, direct_var: np.ndarray, indirect: np.ndarray,
                   indirect_var: np.ndarray, filled: np.ndarray, rings: int = 4) -> np.ndarray:
     """Denoise the direct and the indirect parts of one baked atlas apart, and add them.
 
     Indirect light is smooth and carries most of the noise: the filter can take it hard.
     Direct light holds the detail (contact shadows, sun patches) and, stratified, is far
-    cleaner than its sample variance says: its variance should come in divided by
-    `qmc_gain`, so the blend keeps its raw texels wherever the filter would blur them.
-    Measured (RMSE against converged Cycles at 128 paths; one filter / the split): props
-    floor 2.73 / 2.2 %, room lit through a door 4.1 / 3.5 %, HDRI courtyard 1.17 / 1.05 %,
-    Cornell box 2.55 / 2.1 %.
+    cleaner than its sample variance says: its variance should come in divided by that
+    factor (the pipeline measures it: `pipeline._direct_gain`), so the blend keeps its raw
+    texels wherever the filter would blur them. Measured (RMSE against converged Cycles at
+    128 paths; one filter / the split): props floor 2.73 / 1.99 %, room lit through a door
+    4.14 / 3.47 %, HDRI courtyard 1.17 / 1.05 %, Cornell box 2.55 / 2.02 %.
 
     direct, indirect: (H,W,3) float32 dilated raw parts; direct_var, indirect_var: (H,W,3)
     variances of their texel means; filled (H,W) bool; rings: as `denoise_atlas`.

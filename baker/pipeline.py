@@ -264,6 +264,7 @@ def bake(source=None, *, out: str | Path | None = None, write: bool = True,
         total = sum(int(tx.valid.sum()) for tx in texel_sets) * cfg.samples
         done = [0]
         images, films, variances = [], [], []
+        gains = []  # per atlas: how far the direct part's sample variance over-states its error
         rad = None
         if cfg.method == "radiosity":  # every atlas at once: light bounces between them
             from .integrators.radiosity import bake_radiosity
@@ -304,21 +305,22 @@ def bake(source=None, *, out: str | Path | None = None, write: bool = True,
             say("bake", done[0] / max(total, 1))
             film = integ.render(len(idx), keys, points, ps, progress=tick, cancel=cancel,
                                 split=cfg.denoise)
+            if cfg.denoise:
+                gains.append(_direct_gain(integ, film, keys, points, ps, cancel))
             images.append(_atlas_image(tx, film.mean(), cfg.dilate))
             films.append(film)
             variances.append(_atlas_image(tx, film.variance_of_mean()))
         raw = []
         if cfg.denoise:
-            from .denoise import denoise_atlas, denoise_split, qmc_gain
+            from .denoise import denoise_atlas, denoise_split
 
             say("denoise", 0.0)
             raw, images = images, []
-            for tx, img, var, f in zip(texel_sets, raw, variances, films):
+            for i, (tx, img, var, f) in enumerate(zip(texel_sets, raw, variances, films)):
                 if getattr(f, "direct", None) is None:  # radiosity
                     images.append(denoise_atlas(img, tx.valid_mask(), var, cfg.dilate))
                     continue
-                d, ind = f.direct, f.indirect
-                gain = qmc_gain(np.maximum(d.count, 1))[:, None]
+                d, ind, gain = f.direct, f.indirect, gains[i]
                 images.append(denoise_split(
                     _atlas_image(tx, d.mean(), cfg.dilate), _atlas_image(tx, d.variance_of_mean() / gain),
                     _atlas_image(tx, ind.mean(), cfg.dilate), _atlas_image(tx, ind.variance_of_mean()),
@@ -332,6 +334,8 @@ def bake(source=None, *, out: str | Path | None = None, write: bool = True,
         manifest["stats"]["stage_seconds"] = stage_seconds
         manifest["stats"]["estimate"] = estimate
         manifest["stats"]["guide_cells"] = integ.guide.cells if integ.guide is not None else 0
+        if gains:
+            manifest["stats"]["direct_variance_gain"] = [round(g, 3) for g in gains]
         for a, var in zip(manifest["atlases"], variances):
             if var is not None:
                 a["variance"] = f"variance_{a['index']:02d}.exr"
@@ -358,6 +362,35 @@ def bake(source=None, *, out: str | Path | None = None, write: bool = True,
 
 
 SECONDS_PER_RAY = 8e-7  # one core, compiled kernels and Embree together (Cornell box, measured)
+
+
+GAIN_CHECK_EVERY, GAIN_CHECK_MIN, GAIN_MAX = 16, 256, 64.0
+
+
+def _direct_gain(integ, film, keys, points, ps, cancel) -> float:
+    """How many times the direct part's sample variance over-states its squared error in this
+    bake (>= 1). The samples are stratified (Sobol): for direct light (a few dimensions,
+    discontinuous only at shadow edges) the error falls about as n^-0.75, not as the n^-0.5
+    the sample variance assumes, by how much depends on the scene (at 128 paths, measured
+    against 4096: props floor 5.9, HDRI courtyard 5.0, room lit through a door 3.2). One
+    randomisation cannot tell its own error, so every 16th texel (at least 256 of them) gets a
+    second direct-light estimate from an independent one (another seed, as many samples):
+    E[(a - b)^2] = 2 e^2 there. Costs about a sixteenth of a direct-light bake."""
+    from .integrators.path import PathSettings
+
+    n = len(keys)
+    sub = np.arange(0, n, max(1, min(GAIN_CHECK_EVERY, n // GAIN_CHECK_MIN)))
+    counts = film.direct.count[sub]
+    check = np.zeros((len(sub), 3))
+    for c in np.unique(counts):
+        rows = np.flatnonzero(counts == c)
+        settings = PathSettings(samples=int(c), bounces=0, seed=ps.seed + 0x5EED)
+        f = integ.render(len(rows), keys[sub[rows]], lambda t, jit, r=rows: points(sub[r[t]], jit),
+                         settings, cancel=cancel)
+        check[rows] = f.mean()
+    err2 = 0.5 * float(np.sum((film.direct.mean()[sub] - check) ** 2))
+    var = float(np.sum(film.direct.variance_of_mean()[sub]))
+    return float(np.clip(var / err2, 1.0, GAIN_MAX)) if err2 > 0 and var > 0 else 1.0
 
 
 def _atlas_image(tx, values: np.ndarray, rings: int = 0) -> np.ndarray:

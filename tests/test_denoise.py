@@ -177,11 +177,24 @@ def test_split_film_keeps_the_direct_and_indirect_parts_of_the_same_samples():
         f.add(texel, direct)
 
 
-def test_qmc_gain_grows_with_samples_from_one():
-    from baker.denoise import qmc_gain
+def test_direct_gain_is_the_stratification_s_measured_advantage():
+    """pipeline._direct_gain (the factor by which the direct part's sample variance over-states
+    its error, from a second independent estimate of a sixteenth of the texels) agrees with
+    the factor measured against a 32x longer bake, over every texel; and the soft shadows of
+    an area light are much cleaner than their sample variance says (here 19 measured, 17 true)."""
+    from _scenes import plane_scene, quad
+    from baker.scene import Light
 
-    g = qmc_gain(np.array([1, 16, 32, 128, 512]))
-    assert g[0] == g[1] == g[2] == 1.0 and np.allclose(g[3:], [2.0, 4.0])
+    blocker = quad("blocker", (0.3, 0.0, 0.6), 0.4, normal_z=-1.0)
+    sc = plane_scene([Light("panel", "AREA", (1, 1, 1), 200.0, mat4([0.0, 0.0, 2.0]), shape="SQUARE",
+                            size=1.5)], extra=[blocker], half=2.0)
+    a = baker.bake(sc, write=False, samples=64, bounces=0, texels_per_unit=10)
+    ref = baker.bake(sc, write=False, samples=2048, bounces=0, texels_per_unit=10, seed=9,
+                     denoise=False)
+    gain = a.manifest["stats"]["direct_variance_gain"][0]
+    f = a.films[0].direct
+    true = f.variance_of_mean().sum() / ((f.mean() - ref.films[0].mean()) ** 2).sum()
+    assert 2.0 < gain < 64 and abs(np.log(gain / true)) < np.log(1.5), (gain, true)
 
 
 def test_denoise_split_keeps_the_direct_detail_one_filter_blurs():
@@ -215,8 +228,9 @@ def test_denoise_split_keeps_the_direct_detail_one_filter_blurs():
 
 def test_denoised_path_bake_filters_its_direct_and_indirect_parts_apart():
     """The path tracer's denoised bake keeps a split film (its parts add up to the raw bake)
-    and its lightmap is denoise_split of the parts, the direct variance divided by qmc_gain."""
-    from baker.denoise import denoise_split, qmc_gain
+    and its lightmap is denoise_split of the parts, the direct variance divided by the
+    measured gain."""
+    from baker.denoise import denoise_split
     from baker.pipeline import _atlas_image
 
     from _scenes import box_inside
@@ -230,7 +244,8 @@ def test_denoised_path_bake_filters_its_direct_and_indirect_parts_apart():
     assert np.allclose(f.direct.mean() + f.indirect.mean(), f.mean())
     assert f.indirect.mean().sum() > 0.5 * f.direct.mean().sum()  # albedo 0.7: mostly bounced
     d, i = f.direct, f.indirect
-    again = denoise_split(_atlas_image(tx, d.mean(), 4), _atlas_image(tx, d.variance_of_mean() / qmc_gain(32)),
+    gain = res.manifest["stats"]["direct_variance_gain"][0]
+    again = denoise_split(_atlas_image(tx, d.mean(), 4), _atlas_image(tx, d.variance_of_mean() / gain),
                           _atlas_image(tx, i.mean(), 4), _atlas_image(tx, i.variance_of_mean()),
                           tx.valid_mask(), 4)
     assert np.allclose(again, res.lightmaps[0], rtol=1e-6, atol=1e-7)
