@@ -131,10 +131,10 @@ def default_texels_per_unit(scene) -> float:
 
 
 def default_cache_dir() -> Path:
-    env = os.environ.get("BAKER_CACHE_DIR")
-    if env:
-        return Path(env)
-    return Path.home() / ".cache" / "baker" / "charts"
+    """``charts/`` under `baker.io.cache_root` ($BAKER_CACHE_DIR, else ~/.cache/baker)."""
+    from .io import cache_root
+
+    return cache_root() / "charts"
 
 
 def chart_options_for(num_triangles: int, area: float) -> dict:
@@ -506,7 +506,7 @@ def build_atlas(scene, *, texels_per_unit: float | None = None, max_size: int = 
     max_size:        largest atlas width/height; beyond it xatlas makes more atlases
     padding:         free texels around every chart (>= 2, bilinear-safe)
     keep_uvs:        use ``scene.lightmap_uvs`` / ``scene.lightmap_atlas`` as they are
-    cache_dir:       per-object chart cache (default ``$BAKER_CACHE_DIR`` or
+    cache_dir:       per-object chart cache (default ``$BAKER_CACHE_DIR/charts``, else
                      ``~/.cache/baker/charts``; None: no cache)
     workers:         worker processes for large objects (None: CPU count; 0: all in-process)
     timeout:         seconds the worker unwraps may take in all (E-XATLAS-TIMEOUT)

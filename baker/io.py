@@ -18,6 +18,13 @@ import numpy as np
 from .errors import InputError, OutputError
 
 
+def cache_root() -> Path:
+    """Where baker keeps what it can always rebuild (``charts/``: each object's charts;
+    ``sobol/``: sample tables): ``$BAKER_CACHE_DIR``, else ``~/.cache/baker``."""
+    env = os.environ.get("BAKER_CACHE_DIR")
+    return Path(env) if env else Path.home() / ".cache" / "baker"
+
+
 def _umask() -> int:
     mask = os.umask(0)
     os.umask(mask)

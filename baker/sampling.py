@@ -16,11 +16,9 @@ from numba import njit
 
 
 def _sobol_cache_dir():
-    import os
-    from pathlib import Path
+    from .io import cache_root
 
-    env = os.environ.get("BAKER_CACHE_DIR")
-    return (Path(env) if env else Path.home() / ".cache" / "baker") / "sobol"
+    return cache_root() / "sobol"
 
 
 @functools.lru_cache(maxsize=8)

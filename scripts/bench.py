@@ -7,7 +7,8 @@ For each scene (blend_files/*.blend, built by scripts/make_blend_files.py), in o
 
 1. **baker**: one full bake per method (path tracer, radiosity), default settings (or
    ``--samples``; denoised, as by default), written to a temporary folder with a fresh chart
-   cache (a cold first bake): wall time of the ``baker.bake`` call (load, charts, texels, path
+   cache (a cold bake: xatlas unwraps every object; the Sobol tables, constants made once
+   per machine like the compiled kernels, come from the user's cache): wall time of the ``baker.bake`` call (load, charts, texels, path
    tracing, denoising, writing the outputs), texels, rays (the manifest's count), rays/s over
    the whole bake and over the path-tracing stage alone. The Embree wrapper is instrumented
    (``Accel.intersect`` / ``Accel.occluded`` wrapped) to count closest-hit and shadow rays
@@ -125,6 +126,25 @@ class AccelMeter:
 
 # ----------------------------------------------------------------------------- 1. baker
 
+def cold_cache(root: Path) -> None:
+    """Point $BAKER_CACHE_DIR at ``root``: no cached charts (a cold bake unwraps every
+    object), but the Sobol tables of the user's cache copied in: those are constants of
+    (samples, dimensions, seed), made once per machine like the compiled kernels."""
+    import shutil
+
+    from baker.io import cache_root
+
+    global USER_SOBOL
+    if USER_SOBOL is None:  # before the first override
+        USER_SOBOL = cache_root() / "sobol"
+    if USER_SOBOL.is_dir() and not (root / "sobol").exists():
+        shutil.copytree(USER_SOBOL, root / "sobol")
+    os.environ["BAKER_CACHE_DIR"] = str(root)
+
+
+USER_SOBOL: Path | None = None
+
+
 def run_baker(blend: Path, work: Path, samples: int | None, threads: int | None,
               method: str = "path"):
     import baker
@@ -134,7 +154,7 @@ def run_baker(blend: Path, work: Path, samples: int | None, threads: int | None,
         settings["samples"] = samples
     if threads is not None:
         settings["threads"] = threads
-    os.environ["BAKER_CACHE_DIR"] = str(work / "chart-cache")  # cold: no cached charts
+    cold_cache(work / f"cache-{method}")  # each method's bake unwraps its charts afresh
     with AccelMeter() as meter, quiet_stdout():
         t = time.perf_counter()
         res = baker.bake(blend, out=work / f"bake_{method}", **settings)

@@ -157,7 +157,7 @@ def test_cache_hit_does_not_unwrap(tmp_path):
 
 def test_cache_dir_env(monkeypatch, tmp_path):
     monkeypatch.setenv("BAKER_CACHE_DIR", str(tmp_path / "c"))
-    assert charts.default_cache_dir() == tmp_path / "c"
+    assert charts.default_cache_dir() == tmp_path / "c" / "charts"
 
 
 def test_cache_key_changes_with_geometry_and_options():
