@@ -24,6 +24,7 @@ from __future__ import annotations
 from dataclasses import dataclass, fields, replace
 
 import numpy as np
+from numba import njit
 
 SUB = 4  # coverage supersampling: SUB x SUB points per texel
 _BLOCK_PAIRS = 1 << 21  # candidate pairs per block
@@ -413,48 +414,116 @@ def leak_guard(scene, accel, texels: Texels) -> Texels:
     2. From the (moved) point cast HEMISPHERE_RAYS cosine-spread rays; if at least
        INVALID_BACKFACE_FRACTION of them hit back faces, the point is still enclosed
        (``valid`` = False).
-    Vectorised over texels; rays go to ``accel`` in batches. Returns a new Texels.
+    The rays are made and judged by compiled loops (`_tangent_rays`, `_move_out`,
+    `_hemisphere_rays`, `_back_fraction`) and go to ``accel`` in two batches. Returns a new
+    Texels.
     """
     N = len(texels)
     if N == 0:
         return texels
-    p = texels.position.astype(np.float64)
-    n = texels.geo_normal.astype(np.float64)
+    p = np.ascontiguousarray(texels.position, np.float64)
+    n = np.ascontiguousarray(texels.geo_normal, np.float64)
     s = texels.world_size.astype(np.float64) * np.sqrt(2.0)
     t, b = _frames(n)
-    gn = accel.geo_normals
-    lift = accel.epsilon(p).astype(np.float64)[:, None] * n
+    gn = np.ascontiguousarray(accel.geo_normals, np.float32)
+    eps = accel.epsilon(p).astype(np.float64)
     # 1. tangent rays
-    ang = (np.arange(TANGENT_RAYS) + 0.5) * (2 * np.pi / TANGENT_RAYS)
-    d = (np.cos(ang)[None, :, None] * t[:, None] + np.sin(ang)[None, :, None] * b[:, None]
-         + 0.05 * n[:, None])
-    d /= np.linalg.norm(d, axis=2, keepdims=True)
-    o = np.repeat(p + lift, TANGENT_RAYS, axis=0)
-    dd = d.reshape(-1, 3)
-    tmax = np.repeat(s, TANGENT_RAYS)
-    hit, th, _, _ = accel.intersect(o.astype(np.float32), dd.astype(np.float32), tmax.astype(np.float32))
-    back = (hit >= 0) & (th <= tmax)
-    back &= np.einsum("ij,ij->i", dd, gn[np.maximum(hit, 0)]) > 0
-    th = np.where(back, th, np.inf).reshape(N, TANGENT_RAYS)
-    k = th.argmin(1)
-    tbest = th[np.arange(N), k]
-    moved = np.isfinite(tbest)
+    org = np.empty((N * TANGENT_RAYS, 3), np.float32)
+    dirs = np.empty((N * TANGENT_RAYS, 3), np.float64)
+    tmax = np.empty(N * TANGENT_RAYS, np.float32)
+    _tangent_rays(p, n, t, b, s, eps, org, dirs, tmax)
+    hit, th, _, _ = accel.intersect(org, dirs.astype(np.float32), tmax)
     newp = p.copy()
-    if moved.any():
-        m = np.flatnonzero(moved)
-        dm = d[m, k[m]]
-        step = tbest[m] + np.maximum(0.05 * s[m], 4 * accel.epsilon(p[m]))
-        q = p[m] + lift[m] + dm * step[:, None]
-        q -= n[m] * ((q - p[m]) * n[m]).sum(1, keepdims=True)  # back onto the surface plane
-        newp[m] = q
+    moved = np.zeros(N, np.bool_)
+    _move_out(p, n, s, eps, dirs, hit, th, gn, TANGENT_RAYS, newp, moved)
     # 2. enclosure test
     loc = _hemisphere_dirs(HEMISPHERE_RAYS)
-    hd = (loc[None, :, :1] * t[:, None] + loc[None, :, 1:2] * b[:, None] + loc[None, :, 2:] * n[:, None])
-    ho = np.repeat(newp + accel.epsilon(newp).astype(np.float64)[:, None] * n, HEMISPHERE_RAYS, axis=0)
-    hdd = hd.reshape(-1, 3)
-    hh, _, _, _ = accel.intersect(ho.astype(np.float32), hdd.astype(np.float32))
-    hback = (hh >= 0) & (np.einsum("ij,ij->i", hdd, gn[np.maximum(hh, 0)]) > 0)
-    frac = hback.reshape(N, HEMISPHERE_RAYS).mean(1)
+    eps2 = accel.epsilon(newp).astype(np.float64)
+    org2 = np.empty((N * HEMISPHERE_RAYS, 3), np.float32)
+    dirs2 = np.empty((N * HEMISPHERE_RAYS, 3), np.float64)
+    _hemisphere_rays(newp, n, t, b, eps2, loc, org2, dirs2)
+    hh, _, _, _ = accel.intersect(org2, dirs2.astype(np.float32))
+    frac = np.empty(N)
+    _back_fraction(dirs2, hh, gn, HEMISPHERE_RAYS, frac)
     valid = frac < INVALID_BACKFACE_FRACTION
     return replace(texels, position=newp.astype(np.float32), moved=texels.moved | moved,
                    valid=texels.valid & valid)
+
+
+@njit(nogil=True, cache=True)
+def _tangent_rays(p, n, t, b, s, eps, org, dirs, tmax):
+    """Ray k of texel i (row i * K + k): from p + eps n along the unit of
+    cos(a_k) t + sin(a_k) b + 0.05 n, a_k = (k + 1/2) 2 pi / K, as long as s[i]."""
+    m = p.shape[0]
+    k_n = org.shape[0] // max(m, 1)
+    for i in range(m):
+        for k in range(k_n):
+            a = (k + 0.5) * (2.0 * np.pi / k_n)
+            ca, sa = np.cos(a), np.sin(a)
+            r = i * k_n + k
+            ln = 0.0
+            for c in range(3):
+                v = ca * t[i, c] + sa * b[i, c] + 0.05 * n[i, c]
+                dirs[r, c] = v
+                ln += v * v
+            ln = np.sqrt(ln)
+            for c in range(3):
+                dirs[r, c] /= ln
+                org[r, c] = np.float32(p[i, c] + eps[i] * n[i, c])
+            tmax[r] = np.float32(s[i])
+
+
+@njit(nogil=True, cache=True)
+def _move_out(p, n, s, eps, dirs, hit, th, gn, k_n, newp, moved):
+    """The nearest back-face hit of each texel's tangent rays moves its point past the hit,
+    back onto the texel's plane (newp[i], moved[i])."""
+    m = p.shape[0]
+    for i in range(m):
+        best, kb = np.inf, -1
+        for k in range(k_n):
+            r = i * k_n + k
+            h = hit[r]
+            if h < 0 or not th[r] <= s[i]:
+                continue
+            if dirs[r, 0] * gn[h, 0] + dirs[r, 1] * gn[h, 1] + dirs[r, 2] * gn[h, 2] <= 0.0:
+                continue
+            if th[r] < best:
+                best, kb = float(th[r]), k
+        if kb < 0:
+            continue
+        moved[i] = True
+        r = i * k_n + kb
+        step = best + max(0.05 * s[i], 4.0 * eps[i])
+        q0 = p[i, 0] + eps[i] * n[i, 0] + dirs[r, 0] * step
+        q1 = p[i, 1] + eps[i] * n[i, 1] + dirs[r, 1] * step
+        q2 = p[i, 2] + eps[i] * n[i, 2] + dirs[r, 2] * step
+        off = (q0 - p[i, 0]) * n[i, 0] + (q1 - p[i, 1]) * n[i, 1] + (q2 - p[i, 2]) * n[i, 2]
+        newp[i, 0] = q0 - n[i, 0] * off
+        newp[i, 1] = q1 - n[i, 1] * off
+        newp[i, 2] = q2 - n[i, 2] * off
+
+
+@njit(nogil=True, cache=True)
+def _hemisphere_rays(p, n, t, b, eps, loc, org, dirs):
+    """Ray k of texel i: from p + eps n along loc[k] in the frame (t, b, n)."""
+    m = p.shape[0]
+    k_n = loc.shape[0]
+    for i in range(m):
+        for k in range(k_n):
+            r = i * k_n + k
+            for c in range(3):
+                dirs[r, c] = loc[k, 0] * t[i, c] + loc[k, 1] * b[i, c] + loc[k, 2] * n[i, c]
+                org[r, c] = np.float32(p[i, c] + eps[i] * n[i, c])
+
+
+@njit(nogil=True, cache=True)
+def _back_fraction(dirs, hit, gn, k_n, out):
+    """out[i]: the share of texel i's k_n rays that hit a back face."""
+    for i in range(out.shape[0]):
+        cnt = 0
+        for k in range(k_n):
+            r = i * k_n + k
+            h = hit[r]
+            if h >= 0 and dirs[r, 0] * gn[h, 0] + dirs[r, 1] * gn[h, 1] + dirs[r, 2] * gn[h, 2] > 0.0:
+                cnt += 1
+        out[i] = cnt / k_n
