@@ -61,13 +61,15 @@ class LightSample:
     """wi (N,3) unit direction to the light; dist (N,) distance (inf for suns); weight (N,3)
     L / pdf (0 where the sample is invalid, e.g. behind a one-sided light); pdf (N,) the
     solid-angle pdf including selection, and hittable (N,) True where a bounce ray can also
-    find this emitter (emissive triangles), so the estimate must be MIS-weighted."""
+    find this emitter (emissive triangles), so the estimate must be MIS-weighted; entry (N,)
+    the emitter entry each sample is on (analytic lights first)."""
 
     wi: np.ndarray
     dist: np.ndarray
     weight: np.ndarray
     pdf: np.ndarray
     hittable: np.ndarray
+    entry: np.ndarray | None = None
 
 
 class LightSampler:
@@ -312,6 +314,21 @@ class LightSampler:
         if self.empty or n == 0:
             return LightSample(wi, dist, weight, pdf, np.zeros(n, bool))
         idx, pmf = self.select(p, normal, u_select)
+        return self.sample_entries(idx, pmf, p, u, normal)
+
+    def sample_entries(self, idx: np.ndarray, pmf: np.ndarray, p: np.ndarray, u: np.ndarray,
+                       normal: np.ndarray | None = None) -> LightSample:
+        """A point on emitter entry idx (N,) int64, chosen with probability pmf (N,), per
+        shading point p (N,3), placed by u (N,2). `sample` = `select` + this; pmf = 1 samples
+        an analytic light for sure (every one at a path's first vertex; an emissive
+        triangle's pdf is always the selection's)."""
+        n = len(p)
+        p = np.asarray(p, np.float64)
+        wi = np.zeros((n, 3))
+        wi[:, 2] = 1.0
+        dist = np.zeros(n)
+        weight = np.zeros((n, 3))
+        pdf = np.zeros(n)
         kind = self.kind[idx]
         for k, fn in ((POINT, self._point), (SPOT, self._point), (SUN, self._sun),
                       (AREA, self._area), (TRIANGLE, self._triangle)):
@@ -326,7 +343,7 @@ class LightSampler:
             h = np.flatnonzero(hittable)
             pdf[h] = self.triangle_pdf(self.emissive_triangles[idx[h] - self.num_analytic],
                                        p[h], wi[h], dist[h], None if normal is None else normal[h])
-        return LightSample(wi, dist, weight, pdf, hittable)
+        return LightSample(wi, dist, weight, pdf, hittable, idx)
 
     def triangle_pdf(self, tri: np.ndarray, p: np.ndarray, wi: np.ndarray, dist: np.ndarray,
                      n: np.ndarray | None = None) -> np.ndarray:

@@ -208,7 +208,6 @@ def bake(source=None, *, out: str | Path | None = None, write: bool = True,
     from .envmap import Environment
     from .integrators.path import FastPathIntegrator, PathSettings, SurfacePoints
     from .lights import LightSampler
-    from .post import dilate
     from .raster import leak_guard, rasterize
 
     t0 = time.perf_counter()
@@ -371,11 +370,12 @@ def _direct_gain(integ, film, keys, points, ps, cancel) -> float:
     """How many times the direct part's sample variance over-states its squared error in this
     bake (>= 1). The samples are stratified (Sobol): for direct light (a few dimensions,
     discontinuous only at shadow edges) the error falls about as n^-0.75, not as the n^-0.5
-    the sample variance assumes, by how much depends on the scene (at 128 paths, measured
-    against 4096: props floor 5.9, HDRI courtyard 5.0, room lit through a door 3.2). One
-    randomisation cannot tell its own error, so every 16th texel (at least 256 of them) gets a
-    second direct-light estimate from an independent one (another seed, as many samples):
-    E[(a - b)^2] = 2 e^2 there. Costs about a sixteenth of a direct-light bake."""
+    the sample variance assumes, by how much depends on the scene. One randomisation cannot
+    tell its own error, so every 16th texel (at least 256 of them) gets a second direct-light
+    estimate from an independent one (another seed, as many samples): E[(a - b)^2] = 2 e^2
+    there. At 128 paths it reads 12 on the props floor (11 against a 4096-path bake), 7 on
+    the HDRI courtyard, 6 in the room lit through a door. Costs about a sixteenth of a
+    direct-light bake."""
     from .integrators.path import PathSettings
 
     n = len(keys)

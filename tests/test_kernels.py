@@ -151,11 +151,12 @@ def test_light_sampling_matches_reference(strategy):
     nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
     u = rng.random((n, 3))
     ref = ls.sample(p, u[:, 0], u[:, 1:], nrm)
-    out = np.empty(9)
+    out = np.empty(10)
     scratch = np.empty(ls.num_analytic + 1)
     for i in range(n):
         K._light_sample(p[i, 0], p[i, 1], p[i, 2], *nrm[i], u[i, 0], u[i, 1], u[i, 2],
                         *tb.light_args(), scratch, out)
+        assert out[9] == ref.entry[i]
         assert np.allclose(out[:3], ref.wi[i], atol=1e-9)
         assert np.isclose(out[3], ref.dist[i]) or (np.isinf(out[3]) and np.isinf(ref.dist[i]))
         assert np.allclose(out[4:7], ref.weight[i], rtol=1e-9, atol=1e-12)

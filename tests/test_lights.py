@@ -190,6 +190,52 @@ def test_local_light_selection_agrees_with_selection_by_power():
         z_within(loc[:, c], np.sqrt(se_l[:, c] ** 2 + se_p[:, c] ** 2), pw[:, c])
 
 
+def test_first_vertex_samples_every_light_unbiased_and_cleaner(monkeypatch):
+    """Every analytic light sampled at the first vertex (the default for up to ALL_LIGHTS_MAX)
+    estimates what one selected sample does -- with an emissive quad (which the selected sample
+    keeps, MIS-weighted) and one bounce -- and, under a sun and an area light with a blocker
+    casting both shadows, with a fraction of the variance (standard errors 50-60 % of the
+    single sample's)."""
+    import baker.integrators.path as PM
+
+    rot = np.array([[1, 0, 0], [0, np.cos(2.6), -np.sin(2.6)], [0, np.sin(2.6), np.cos(2.6)]])
+    lights = [Light("sun", "SUN", (1, 1, 0.9), 3.0, mat4([0, 0, 5.0], rot), angle=0.05),
+              Light("a", "AREA", (0.6, 0.8, 1), 150.0, mat4([0, -0.3, 1.2]), size=0.8),
+              Light("p", "POINT", (1, 0.8, 0.6), 100.0, mat4([0.5, 0.3, 1.0]), radius=0.1)]
+    glow = quad("glow", (0.8, -0.6, 0.4), 0.15, normal_z=-1, material=1)
+    blocker = quad("blocker", (0.0, 0.1, 0.3), 0.12, material=0)
+    sc = plane_scene(lights, extra=[glow, blocker],
+                     materials=[Material("grey"), Material("e", emission=(8, 8, 8))])
+    pts = [[0.2, 0, 0], [-0.1, 0.2, 0], [0.05, 0.05, 0], [0, -0.6, 0.3]]
+    kw = dict(samples=2048, bounces=1)
+    every, se_e = estimate(sc, pts, **kw)
+    monkeypatch.setattr(PM, "ALL_LIGHTS_MAX", 0)
+    one, se_o = estimate(sc, pts, seed=1, **kw)
+    for c in range(3):
+        z_within(every[:, c], np.sqrt(se_e[:, c] ** 2 + se_o[:, c] ** 2), one[:, c])
+    assert (se_e[:3, 0] < 0.8 * se_o[:3, 0]).all(), (se_e[:, 0], se_o[:, 0])
+
+
+def test_which_first_vertices_sample_every_light(monkeypatch):
+    import baker.integrators.path as PM
+
+    def n_all(lights, extra=(), mats=None):
+        sc = plane_scene(lights, extra=extra, materials=mats)
+        return PathIntegrator(sc, Accel(sc.positions, sc.triangles, threads=1), LightSampler(sc),
+                              Environment(sc)).all_lights()
+
+    pt = [Light(f"p{i}", "POINT", (1, 1, 1), 10.0, mat4([i, 0, 1.0])) for i in range(9)]
+    glow = [quad("glow", (0, 0, 1.0), 0.1, normal_z=-1, material=1)]
+    mats = [Material("grey"), Material("e", emission=(1, 1, 1))]
+    assert n_all(pt[:1]) == 0  # one light: its sample is the selection's
+    assert n_all(pt[:2]) == 2 and n_all(pt[:8]) == 8
+    assert n_all(pt[:9]) == 0  # many lights: selection
+    assert n_all(pt[:1], glow, mats) == 1  # a light beside emissive triangles
+    assert n_all([], glow, mats) == 0
+    monkeypatch.setattr(PM, "ALL_LIGHTS_MAX", 0)
+    assert n_all(pt[:2]) == 0
+
+
 def test_occluder_casts_a_shadow():
     blocker = quad("blocker", (0, 0, 0.5), 0.2, material=0)
     sc = plane_scene([Light("p", "POINT", (1, 1, 1), P, mat4([0, 0, 1.0]))], extra=[blocker])
@@ -253,12 +299,16 @@ def test_grazing_shadow_rays_reach_the_emitter():
     z_within(m[0, 0], se[0, 0] + 1e-3 * ref, ref)
 
 
-def test_light_selection_setting_reaches_the_sampler_and_is_checked():
+def test_light_selection_setting_reaches_the_sampler_and_is_checked(monkeypatch):
     """--light-selection / BakeSettings.light_selection picks the LightSampler strategy (the
-    manifest records it; every strategy estimates the same lightmap); a bad name is refused."""
+    manifest records it; every strategy estimates the same lightmap); a bad name is refused.
+    (First vertices sample every light here, so the selection is measured with that off.)"""
     import baker
+    import baker.integrators.path as PM
     from baker.cli import _parser
     from baker.errors import SettingsError
+
+    monkeypatch.setattr(PM, "ALL_LIGHTS_MAX", 0)
 
     assert _parser().parse_args(["bake"]).light_selection == "local"
     assert _parser().parse_args(["bake", "--light-selection", "power"]).light_selection == "power"

@@ -522,9 +522,17 @@ def _select(px, py, pz, nx, ny, nz, us, lf, li, lg, count, scratch):
 @njit(**HELPER)
 def _light_sample(px, py, pz, nx, ny, nz, us, u0, u1, lf, li, lg, count, scratch, out):
     """One emitter sample at p (shading normal n). out[0:3] wi, out[3] dist, out[4:7] L/pdf,
-    out[7] pdf (for hittable emitters), out[8] 1 if hittable. scratch: (A+1,) work space.
-    Mirrors LightSampler.sample."""
+    out[7] pdf (for hittable emitters), out[8] 1 if hittable, out[9] the entry chosen.
+    scratch: (A+1,) work space. Mirrors LightSampler.sample."""
     e, p_sel = _select(px, py, pz, nx, ny, nz, us, lf, li, lg, count, scratch)
+    _entry_sample(e, p_sel, px, py, pz, u0, u1, lf, li, out)
+    out[9] = e
+
+
+@njit(**HELPER)
+def _entry_sample(e, p_sel, px, py, pz, u0, u1, lf, li, out):
+    """A point on emitter entry e (chosen with probability p_sel) seen from p: out[0:9] as
+    `_light_sample`. Mirrors LightSampler.sample_entries."""
     k = li[e, KIND]
     wx, wy, wz, dist = 0.0, 0.0, 1.0, 0.0
     f = 0.0  # scalar factor times the radiance
@@ -668,15 +676,32 @@ def _triangle_pdf(tri, px, py, pz, nx, ny, nz, wx, wy, wz, dist, entry_of_tri, l
 # ----------------------------------------------------------------------------- stages
 
 
+R2_X, R2_Y = 0.7548776662466927, 0.5698402909980532  # the R2 sequence's step (1/g, 1/g^2)
+
+
 @njit(**HELPER)
-def _nee_rays(P, Ns, Ng, u, extent, alpha_v, has_lights, lf, li, lg, count, env_mode, env_color,
-              env_img, env_func, env_marg, env_cond, env_to_map, env_from_map, org, dirs, tmax,
-              contrib, src, ls, le, scratch):
-    """Up to two shadow rays per path (light, world), only those that need tracing, in path
+def _light_uv(u0, u1, j):
+    """The uniforms light j is sampled with when every light is: the vertex's light pair
+    (u0, u1) rotated by j + 1 steps of the R2 sequence. A rotation keeps the pair's
+    stratification (each light gets the best stratified dimensions) while no two lights
+    take the same point."""
+    v0 = u0 + (j + 1) * R2_X
+    v1 = u1 + (j + 1) * R2_Y
+    return v0 - math.floor(v0), v1 - math.floor(v1)
+
+
+@njit(**HELPER)
+def _nee_rays(P, Ns, Ng, u, a_all, extent, alpha_v, has_lights, lf, li, lg, count, env_mode,
+              env_color, env_img, env_func, env_marg, env_cond, env_to_map, env_from_map, org, dirs,
+              tmax, contrib, src, ls, le, scratch):
+    """Shadow rays of each path (a light, the world), only those that need tracing, in path
     order: row k of org/dirs/tmax/contrib is a ray of path src[k]. Returns the number of rows.
     alpha_v (m,): the share of each path's bounce drawn by cosine sampling (1 unless guided):
     the MIS weights use alpha * cos/pi, the bounce's density towards lights and the world,
-    which the guide never picks."""
+    which the guide never picks.
+    a_all > 0: each of the first a_all (analytic) lights is sampled too, light j at
+    `_light_uv`(u[:, 1:3], j), and the selected sample then only counts where it chose an
+    emissive triangle (what the analytic lights would have given it is theirs now)."""
     m = P.shape[0]
     k = 0
     for i in range(m):
@@ -685,12 +710,21 @@ def _nee_rays(P, Ns, Ng, u, extent, alpha_v, has_lights, lf, li, lg, count, env_
         gx, gy, gz = Ng[i, 0], Ng[i, 1], Ng[i, 2]
         eps = _eps(px, py, pz, extent)
         alpha = alpha_v[i]
-        for r in range(2):
-            if r == 0:
+        for r in range(2 + a_all):
+            if r != 1:
                 if not has_lights:
                     continue
-                _light_sample(px, py, pz, nx, ny, nz, u[i, 0], u[i, 1], u[i, 2], lf, li, lg, count,
-                              scratch, ls)
+                if r == 0:
+                    _light_sample(px, py, pz, nx, ny, nz, u[i, 0], u[i, 1], u[i, 2], lf, li, lg,
+                                  count, scratch, ls)
+                    if ls[9] < a_all:
+                        continue
+                else:
+                    j = r - 2
+                    if not lf[j, PMF] > 0.0:
+                        continue
+                    v0, v1 = _light_uv(u[i, 1], u[i, 2], j)
+                    _entry_sample(j, 1.0, px, py, pz, v0, v1, lf, li, ls)
                 wx, wy, wz, dist = ls[0], ls[1], ls[2], ls[3]
                 cos = nx * wx + ny * wy + nz * wz
                 if not (cos > 0.0 and gx * wx + gy * wy + gz * wz > 0.0):
@@ -738,12 +772,13 @@ def _nee_rays(P, Ns, Ng, u, extent, alpha_v, has_lights, lf, li, lg, count, env_
 
 
 @njit(**JIT)
-def nee_rays(P, Ns, Ng, u, extent, alpha_v, has_lights, lf, li, lg, count, env_mode, env_color, env_img,
-             env_func, env_marg, env_cond, env_to_map, env_from_map, org, dirs, tmax, contrib, src):
+def nee_rays(P, Ns, Ng, u, a_all, extent, alpha_v, has_lights, lf, li, lg, count, env_mode, env_color,
+             env_img, env_func, env_marg, env_cond, env_to_map, env_from_map, org, dirs, tmax, contrib,
+             src):
     """`_nee_rays` with its work arrays (which it, compiled without reference counting, cannot
     allocate). Returns the number of shadow rays."""
-    ls, le, scratch = np.empty(9), np.empty(3), np.empty(int(lg[G_NA]) + 1)
-    return _nee_rays(P, Ns, Ng, u, extent, alpha_v, has_lights, lf, li, lg, count, env_mode,
+    ls, le, scratch = np.empty(10), np.empty(3), np.empty(int(lg[G_NA]) + 1)
+    return _nee_rays(P, Ns, Ng, u, a_all, extent, alpha_v, has_lights, lf, li, lg, count, env_mode,
                      env_color, env_img, env_func, env_marg, env_cond, env_to_map, env_from_map,
                      org, dirs, tmax, contrib, src, ls, le, scratch)
 

@@ -33,6 +33,8 @@ from ..scene import Scene
 from ..shading import Albedo, shading_normal
 
 DIMS_PER_VERTEX = 8  # light select, light uv (2), world uv (2), bounce uv (2), roulette
+TABLE_VERTICES = 17  # vertices whose dimensions come from the Sobol table (deeper: hashed)
+ALL_LIGHTS_MAX = 8  # up to this many analytic lights are each sampled at every first vertex
 PATHS_PER_BATCH = 1 << 16
 
 
@@ -82,6 +84,28 @@ class PathIntegrator:
         with self._lock:
             self.rays += n
 
+    def all_lights(self) -> int:
+        """How many analytic lights a path's first vertex samples each of (0: it samples one
+        emitter by selection, as every later vertex does). Every one of them, up to
+        ALL_LIGHTS_MAX, wherever there is more than one emitter group (analytic lights, the
+        emissive triangles): the first vertex is the texel's direct light, which the denoiser
+        keeps nearly raw, and splitting one sample between a sun and an area light costs the
+        area light's soft shadows half their samples (props floor at 128 paths, against
+        converged Cycles: raw 2.72 -> 2.54 %, denoised 1.99 -> 1.77 % RMSE, for 22 % more rays)."""
+        a = self.lights.num_analytic
+        groups = a + (len(self.lights.emissive_triangles) > 0)
+        return a if 0 < a <= ALL_LIGHTS_MAX and groups >= 2 else 0
+
+    @staticmethod
+    def _vertex_dim(depth: int) -> int:
+        """The first sample dimension of a path's vertex ``depth``: after the texel jitter (2),
+        DIMS_PER_VERTEX each. Vertices from TABLE_VERTICES on start far beyond every table:
+        they get hashed numbers of their own and never reuse the dimensions laid out after
+        the vertices' (the guide's)."""
+        if depth >= TABLE_VERTICES:
+            return (1 << 20) + DIMS_PER_VERTEX * depth
+        return 2 + DIMS_PER_VERTEX * depth
+
     # ------------------------------------------------------------------ estimators
 
     def _visible(self, pts: SurfacePoints, ok: np.ndarray, wi: np.ndarray, dist: np.ndarray) -> np.ndarray:
@@ -101,22 +125,35 @@ class PathIntegrator:
         self._count(len(ok))
         return ~blocked & (tmax > 0)
 
-    def direct(self, pts: SurfacePoints, u: np.ndarray) -> np.ndarray:
+    def direct(self, pts: SurfacePoints, u: np.ndarray, every_light: int = 0) -> np.ndarray:
         """(M,3) NEE estimate of the texel quantity (1/pi) * integral L_i cos: one light
-        sample (u[:, 0:3]) and one world sample (u[:, 3:5]), MIS-weighted against the bounce."""
+        sample (u[:, 0:3]) and one world sample (u[:, 3:5]), MIS-weighted against the bounce.
+        every_light > 0: the first that many (analytic) lights are each sampled too, at
+        `kernels._light_uv` of u[:, 1:3]; the selected sample then counts only where it chose
+        an emissive triangle."""
+        from .kernels import R2_X, R2_Y
+
         out = np.zeros((len(u), 3))
         if not len(u):
             return out
         if not self.lights.empty:
-            ls = self.lights.sample(pts.position, u[:, 0], u[:, 1:3], pts.normal)
-            cos = np.einsum("ij,ij->i", pts.normal, ls.wi)
-            ok = np.flatnonzero((cos > 0) & (np.einsum("ij,ij->i", pts.geo_normal, ls.wi) > 0)
-                                & (ls.weight.max(axis=1) > 0))
-            if ok.size:
-                vis = self._visible(pts, ok, ls.wi[ok], ls.dist[ok])
-                c = cos[ok] / np.pi
-                mis = np.where(ls.hittable[ok], power_heuristic(ls.pdf[ok], c), 1.0)
-                out[ok] += ls.weight[ok] * (vis * c * mis)[:, None]
+            samples = [self.lights.sample(pts.position, u[:, 0], u[:, 1:3], pts.normal)]
+            samples[0].weight[samples[0].entry < every_light] = 0.0
+            ones = np.ones(len(u))
+            for j in range(every_light):
+                if self.lights.pmf[j] > 0:
+                    uv = u[:, 1:3] + (j + 1) * np.array([R2_X, R2_Y])
+                    samples.append(self.lights.sample_entries(np.full(len(u), j), ones, pts.position,
+                                                              uv - np.floor(uv), pts.normal))
+            for ls in samples:
+                cos = np.einsum("ij,ij->i", pts.normal, ls.wi)
+                ok = np.flatnonzero((cos > 0) & (np.einsum("ij,ij->i", pts.geo_normal, ls.wi) > 0)
+                                    & (ls.weight.max(axis=1) > 0))
+                if ok.size:
+                    vis = self._visible(pts, ok, ls.wi[ok], ls.dist[ok])
+                    c = cos[ok] / np.pi
+                    mis = np.where(ls.hittable[ok], power_heuristic(ls.pdf[ok], c), 1.0)
+                    out[ok] += ls.weight[ok] * (vis * c * mis)[:, None]
         if not self.env.black:
             wi, pdf = self.env.sample(u[:, 3:5])
             cos = np.einsum("ij,ij->i", pts.normal, wi)
@@ -141,12 +178,12 @@ class PathIntegrator:
         emissive_scene = len(self.lights.emissive_triangles) > 0
         if direct_out is not None:
             direct_out[:] = 0.0
+        n_all = self.all_lights()
         for depth in range(settings.bounces + 1):
             if depth == 1 and direct_out is not None:
                 direct_out[:] = radiance
-            d0 = 2 + DIMS_PER_VERTEX * depth
-            u = sampler.get(texel[alive], s[alive], d0, DIMS_PER_VERTEX)
-            radiance[alive] += beta[alive] * self.direct(p, u[:, :5])
+            u = sampler.get(texel[alive], s[alive], self._vertex_dim(depth), DIMS_PER_VERTEX)
+            radiance[alive] += beta[alive] * self.direct(p, u[:, :5], n_all if depth == 0 else 0)
             if self.env.black and not emissive_scene and depth == settings.bounces:
                 break
             wi = to_world(sample_cosine_hemisphere(u[:, 5:7]), p.normal)
@@ -237,8 +274,8 @@ class PathIntegrator:
         return film
 
     def _dims(self, settings: PathSettings) -> int:
-        """Sample dimensions a path uses: texel jitter (2), then DIMS_PER_VERTEX per vertex."""
-        return 2 + DIMS_PER_VERTEX * (min(settings.bounces, 16) + 1)
+        """Sample dimensions a path uses (`_vertex_dim`), up to TABLE_VERTICES vertices."""
+        return 2 + DIMS_PER_VERTEX * min(settings.bounces + 1, TABLE_VERTICES)
 
     def _render_round(self, film, texels, s0, n, sampler, points, settings, progress, cancel):
         """Samples s0 .. s0+n-1 of ``texels`` (M,) into ``film``."""
@@ -293,9 +330,10 @@ class FastPathIntegrator(PathIntegrator):
         v.tables = self.tables.with_emitters(lights, env)
         return v
 
-    def direct(self, pts: SurfacePoints, u: np.ndarray) -> np.ndarray:
+    def direct(self, pts: SurfacePoints, u: np.ndarray, every_light: int = 0) -> np.ndarray:
         """`PathIntegrator.direct`, compiled: the light and world samples of `kernels.nee_rays`
-        (u[:, 0:5]), their shadow rays, the unblocked contributions summed. (M,3)."""
+        (u[:, 0:5]; every_light: that many lights each sampled too), their shadow rays, the
+        unblocked contributions summed. (M,3)."""
         m = len(u)
         out = np.zeros((m, 3))
         tb = self.tables
@@ -306,21 +344,23 @@ class FastPathIntegrator(PathIntegrator):
         self._nee(np.ascontiguousarray(pts.position, np.float64),
                   np.ascontiguousarray(pts.normal, np.float64),
                   np.ascontiguousarray(pts.geo_normal, np.float64), uu, np.ones(m), out,
-                  np.ones((m, 3)), np.arange(m))
+                  np.ones((m, 3)), np.arange(m), every_light)
         return out
 
-    def _nee(self, P, Ns, Ng, u, alpha, radiance, beta, alive) -> None:
+    def _nee(self, P, Ns, Ng, u, alpha, radiance, beta, alive, every_light=0) -> None:
         """Next-event estimation at vertices P, Ns, Ng (n,3) of paths alive (n,): the light and
-        world samples of `kernels.nee_rays` (u[:, 0:5], MIS shares alpha (n,)), their shadow
-        rays, radiance[alive] += beta[alive] x the unblocked contributions."""
+        world samples of `kernels.nee_rays` (u[:, 0:5], MIS shares alpha (n,); every_light:
+        that many lights each sampled too), their shadow rays, radiance[alive] += beta[alive]
+        x the unblocked contributions."""
         from . import kernels as K
 
         n = len(P)
-        org, dirs = np.empty((2 * n, 3), np.float32), np.empty((2 * n, 3), np.float32)
-        tmax, contrib, src = np.empty(2 * n, np.float32), np.empty((2 * n, 3)), np.empty(2 * n, np.int64)
+        rows = (2 + every_light) * n
+        org, dirs = np.empty((rows, 3), np.float32), np.empty((rows, 3), np.float32)
+        tmax, contrib, src = np.empty(rows, np.float32), np.empty((rows, 3)), np.empty(rows, np.int64)
         tb = self.tables
-        k = K.nee_rays(P, Ns, Ng, u, tb.extent, alpha, not self.lights.empty, *tb.light_args(),
-                       *tb.env_args(), org, dirs, tmax, contrib, src)
+        k = K.nee_rays(P, Ns, Ng, u, every_light, tb.extent, alpha, not self.lights.empty,
+                       *tb.light_args(), *tb.env_args(), org, dirs, tmax, contrib, src)
         blocked = self.accel.occluded(org[:k], dirs[:k], tmax[:k])
         self._count(k)
         K.nee_add(radiance, beta, alive, contrib, blocked, src, k)
@@ -364,6 +404,7 @@ class FastPathIntegrator(PathIntegrator):
         obj = g.tri_object[pts.triangle] if g is not None else None  # each vertex's object
         ones = np.ones(m)
         g_d0 = super()._dims(settings)
+        n_all = self.all_lights()
         if direct_out is not None:
             direct_out[:] = 0.0
         for depth in range(settings.bounces + 1):
@@ -372,9 +413,9 @@ class FastPathIntegrator(PathIntegrator):
             n = len(alive)
             guided = depth < g_depth
             alpha = g.alpha[obj] if guided else ones[:n]
-            u = self._uniforms(sampler, texel[alive], s[alive], 2 + DIMS_PER_VERTEX * depth)
+            u = self._uniforms(sampler, texel[alive], s[alive], self._vertex_dim(depth))
             if has_lights or tb.env_mode:
-                self._nee(P, Ns, Ng, u, alpha, radiance, beta, alive)
+                self._nee(P, Ns, Ng, u, alpha, radiance, beta, alive, n_all if depth == 0 else 0)
             last = depth == settings.bounces
             if last and tb.env_mode == 0 and not has_emissive:
                 break
