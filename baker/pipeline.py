@@ -24,8 +24,9 @@ QUANTITY = "incident diffuse lighting E/pi, linear Rec.709 (outgoing radiance = 
 UV_LAYER = "LightmapUV"
 BUNDLED = Path(__file__).parent / "data"
 PATH_SAMPLES_MAX = 1 << 20
-# denoised, the Cornell box is within 2.4-2.6 % RMSE of a converged Cycles bake at 128 paths (64
-# gave 2.7-3.2 %, too close to the 3 % asked); radiosity gets 2.4 % at 64 rays
+# denoised, the Cornell box is within 2.0 % RMSE of a converged Cycles bake at 128 paths (64 give
+# 2.5 %); 128 also has the least error^2 x time on the props floor and the room (96 and 64 paths:
+# props 2.35 / 2.86 %, room 4.1 / 4.9 %); radiosity gets 2.4 % at 64 rays
 DEFAULT_SAMPLES = {"path": 128, "radiosity": 64}
 
 
