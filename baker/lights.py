@@ -305,14 +305,11 @@ class LightSampler:
         normals (local selection weighs lights by the receiver's cosine; None: ignored).
         """
         n = len(p)
-        p = np.asarray(p, np.float64)
-        wi = np.zeros((n, 3))
-        wi[:, 2] = 1.0
-        dist = np.zeros(n)
-        weight = np.zeros((n, 3))
-        pdf = np.zeros(n)
         if self.empty or n == 0:
-            return LightSample(wi, dist, weight, pdf, np.zeros(n, bool))
+            wi = np.zeros((n, 3))
+            wi[:, 2] = 1.0
+            return LightSample(wi, np.zeros(n), np.zeros((n, 3)), np.zeros(n), np.zeros(n, bool))
+        p = np.asarray(p, np.float64)
         idx, pmf = self.select(p, normal, u_select)
         return self.sample_entries(idx, pmf, p, u, normal)
 

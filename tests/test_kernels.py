@@ -42,22 +42,27 @@ def cornell_with_everything():
                    textures=(img,))
 
 
-@pytest.mark.parametrize("bounces", [0, 3])
-def test_trace_matches_reference(bounces):
+def texel_paths(texels: int, spp: int, dims: int, seed: int):
+    """The scene with everything, about ``texels`` of its texels with ``spp`` jittered paths
+    each: (scene, texel (M,), sample (M,), sampler, SurfacePoints, Accel)."""
     sc = cornell_with_everything()
     atlas = build_atlas(sc)
     sc = sc.with_lightmap_uvs(atlas.uvs, atlas.object_atlas)
     tx = rasterize(sc, atlas, 0)
-    idx = np.arange(0, len(tx), max(1, len(tx) // 3000))
-    spp = 8
+    idx = np.arange(0, len(tx), max(1, len(tx) // texels))
     texel = np.repeat(np.arange(len(idx)), spp)
     s = np.tile(np.arange(spp), len(idx))
-    sampler = TexelSampler(idx.astype(np.int64), spp, 2 + 8 * (bounces + 1), seed=5)
-    jit = sampler.get(texel, s, 0, 2)
-    pos, nrm, _ = sample_points(sc, atlas, tx.take(idx[texel]), jit)
+    sampler = TexelSampler(idx.astype(np.int64), spp, dims, seed=seed)
+    pos, nrm, _ = sample_points(sc, atlas, tx.take(idx[texel]), sampler.get(texel, s, 0, 2))
     pts = SurfacePoints(pos.astype(np.float64), nrm.astype(np.float64),
                         tx.geo_normal[idx[texel]].astype(np.float64))
-    acc = Accel(sc.positions, sc.triangles, threads=1)
+    return sc, texel, s, sampler, pts, Accel(sc.positions, sc.triangles, threads=1)
+
+
+@pytest.mark.parametrize("bounces", [0, 3])
+def test_trace_matches_reference(bounces):
+    spp = 8
+    sc, texel, s, sampler, pts, acc = texel_paths(3000, spp, 2 + 8 * (bounces + 1), 5)
     ls, env = LightSampler(sc), Environment(sc)
     ps = PathSettings(samples=spp, bounces=bounces)
     ref = PathIntegrator(sc, acc, ls, env).trace(pts, sampler, texel, s, ps)
@@ -74,19 +79,8 @@ def test_direct_part_is_what_the_first_vertex_found(fast):
     """trace(direct_out=...) hands back the direct part of each path: exactly what a
     direct-only trace (bounces=0) of the same samples finds -- the first vertex's next-event
     estimates and what its bounce hit (the world, an emitter) -- and the rest is >= 0."""
-    sc = cornell_with_everything()
-    atlas = build_atlas(sc)
-    sc = sc.with_lightmap_uvs(atlas.uvs, atlas.object_atlas)
-    tx = rasterize(sc, atlas, 0)
-    idx = np.arange(0, len(tx), max(1, len(tx) // 2000))
     spp = 4
-    texel = np.repeat(np.arange(len(idx)), spp)
-    s = np.tile(np.arange(spp), len(idx))
-    sampler = TexelSampler(idx.astype(np.int64), spp, 2 + 8 * 5, seed=3)
-    pos, nrm, _ = sample_points(sc, atlas, tx.take(idx[texel]), sampler.get(texel, s, 0, 2))
-    pts = SurfacePoints(pos.astype(np.float64), nrm.astype(np.float64),
-                        tx.geo_normal[idx[texel]].astype(np.float64))
-    acc = Accel(sc.positions, sc.triangles, threads=1)
+    sc, texel, s, sampler, pts, acc = texel_paths(2000, spp, 2 + 8 * 5, 3)
     cls = FastPathIntegrator if fast else PathIntegrator
     integ = cls(sc, acc, LightSampler(sc), Environment(sc))
     direct = np.full((len(texel), 3), np.nan)
