@@ -180,9 +180,11 @@ def keep_significant(raw: np.ndarray, den: np.ndarray, variance: np.ndarray, fil
     return out
 
 
-def _filtered(image: np.ndarray, filled: np.ndarray, variance: np.ndarray | None) -> np.ndarray:
+def _filtered(image: np.ndarray, filled: np.ndarray, variance: np.ndarray | None,
+              labels: np.ndarray | None = None) -> np.ndarray:
     """The baked texels of one dilated image (H,W,3) denoised, blended with the raw bake and
-    their energy restored; 0 elsewhere. (H,W,3) float32."""
+    their energy restored per chart (``labels``: `chart_labels` of ``filled``, if known); 0
+    elsewhere. (H,W,3) float32."""
     clean = np.maximum(np.nan_to_num(np.asarray(image, np.float32), nan=0.0, posinf=0.0), 0.0)
     den = np.maximum(_oidn(clean), 0.0).astype(np.float64)
     if variance is not None:
@@ -190,8 +192,8 @@ def _filtered(image: np.ndarray, filled: np.ndarray, variance: np.ndarray | None
     # the filter's loss is mostly systematic (fireflies' share of the light): the whole atlas's
     # sum corrects it first with little noise, then each chart what is left locally
     whole = np.where(filled, 0, -1)
-    out = restore_energy(clean, restore_energy(clean, den, whole, variance), chart_labels(filled),
-                         variance)
+    labels = chart_labels(filled) if labels is None else labels
+    out = restore_energy(clean, restore_energy(clean, den, whole, variance), labels, variance)
     out[~filled] = 0.0
     return out
 
@@ -231,7 +233,9 @@ def denoise_split(direct: np.ndarray, direct_var: np.ndarray, indirect: np.ndarr
     from .post import dilate
 
     filled = np.asarray(filled, bool)
-    out = _filtered(direct, filled, direct_var) + _filtered(indirect, filled, indirect_var)
+    labels = chart_labels(filled)
+    out = (_filtered(direct, filled, direct_var, labels)
+           + _filtered(indirect, filled, indirect_var, labels))
     if rings:
         out, _ = dilate(out, filled, rings)
     return out

@@ -317,7 +317,7 @@ def bake(source=None, *, out: str | Path | None = None, write: bool = True,
             say("denoise", 0.0)
             raw, images = images, []
             for i, (tx, img, var, f) in enumerate(zip(texel_sets, raw, variances, films)):
-                if getattr(f, "direct", None) is None:  # radiosity
+                if f.direct is None:  # radiosity
                     images.append(denoise_atlas(img, tx.valid_mask(), var, cfg.dilate))
                     continue
                 d, ind, gain = f.direct, f.indirect, gains[i]
