@@ -439,16 +439,19 @@ def preflight(scene: Scene, atlas, cfg: BakeSettings) -> dict:
     Texels are bounded by the atlas area (covered texels are usually 50-80 % of it); per texel
     the raster data, the film and the per-texel sample shifts; per path in flight ~1 KB."""
     from .accel import default_threads
-    from .integrators.path import DIMS_PER_VERTEX, PATHS_PER_BATCH
+    from .integrators.path import ALL_LIGHTS_MAX, DIMS_PER_VERTEX, PATHS_PER_BATCH
 
     texels = float(sum(w * h for w, h in atlas.sizes))
     dims = 2 + DIMS_PER_VERTEX * (min(cfg.bounces, 16) + 1)
     threads = cfg.threads or default_threads()
-    per_texel = 96 + 56 + 8 * dims + 24  # raster, film, sampler shift, image
+    film = 56 * (3 if cfg.denoise else 1)  # a denoised bake keeps the direct and indirect parts too
+    per_texel = 96 + film + 8 * dims + 24  # raster, film, sampler shift, image
     memory = (texels * per_texel + PATHS_PER_BATCH * 1024 * (threads + 1)
               + scene.num_triangles * 400 + 64e6)
     depth = 1 + min(cfg.bounces, 1.75)  # vertices per path: Russian roulette keeps them few
-    rays = 0.73 * texels * cfg.samples * 2 * depth  # a shadow ray and a bounce per vertex
+    # a shadow ray and a bounce per vertex; the first vertex samples every light (up to 8)
+    extra = max(0, min(len(scene.lights), ALL_LIGHTS_MAX) - 1)
+    rays = 0.73 * texels * cfg.samples * (2 * depth + extra)
     seconds = rays * SECONDS_PER_RAY / max(threads, 1)
     limit = cfg.max_memory if cfg.max_memory is not None else 0.8 * _total_memory()
     if memory > limit:
