@@ -60,6 +60,11 @@ INPROCESS_MAX_TRIANGLES = 0  # objects up to this size unwrap in-process (0: eve
 MAX_TEXELS = 2 ** 28
 MAX_ATLASES = 64
 UNWRAP_RESOLUTION = 2048  # per-object unwrap packs at ~this size so chart snapping is negligible
+# ... but never finer than this many unwrap texels per lightmap texel: xatlas' cost grows with
+# the pixels it packs (20 ms for a 12-triangle box at 2048), so small objects were oversampled
+# up to 300 times (a floor of 120 props spent 2.3 s unwrapping); 1/128 of a texel is exact enough
+UNWRAP_OVERSAMPLE = 128
+UNWRAP_TPU = "unwrap_texels_per_unit"  # the options' key for a capped unwrap density
 _NO_CHART = 0xFFFFFFFF
 
 _default = object()
@@ -150,8 +155,20 @@ def chart_options_for(num_triangles: int, area: float) -> dict:
 def _xatlas_chart_options(opts: dict):
     co = xatlas.ChartOptions()
     for k, v in opts.items():
-        setattr(co, k, v)
+        if k != UNWRAP_TPU:
+            setattr(co, k, v)
     return co
+
+
+def unwrap_density(area: float, texels_per_unit: float) -> float | None:
+    """The texels per metre an object of ``area`` m^2 is unwrapped at, where the lightmap's
+    density caps it (UNWRAP_OVERSAMPLE x ``texels_per_unit``), else None (the object's own
+    UNWRAP_RESOLUTION rule; the options, and with them the cache key, stay as they were)."""
+    if not area > 0:
+        return None
+    own = UNWRAP_RESOLUTION / np.sqrt(area / 0.6)
+    cap = UNWRAP_OVERSAMPLE * float(texels_per_unit)
+    return float(cap) if own > cap else None
 
 
 def cache_key(positions: np.ndarray, triangles: np.ndarray, options: dict) -> str:
@@ -172,7 +189,8 @@ UNWRAP_CALLS = 0  # in-process unwraps (tests count cache hits with it)
 
 
 def unwrap_object(positions: np.ndarray, triangles: np.ndarray, options: dict) -> dict:
-    """Charts of one mesh (local vertex indices), alone.
+    """Charts of one mesh (local vertex indices), alone, packed at UNWRAP_RESOLUTION texels
+    across (or at ``options[UNWRAP_TPU]`` texels per metre, if set: `unwrap_density`).
 
     Returns a dict of arrays:
       idx   (T,3) int32   chart-vertex indices of each triangle (same order as ``triangles``)
@@ -191,7 +209,10 @@ def unwrap_object(positions: np.ndarray, triangles: np.ndarray, options: dict) -
     a = _new_atlas()
     a.add_mesh(p, t)
     po = xatlas.PackOptions()
-    po.texels_per_unit = float(UNWRAP_RESOLUTION / np.sqrt(area / 0.6)) if area > 0 else 1.0
+    if options.get(UNWRAP_TPU):
+        po.texels_per_unit = float(options[UNWRAP_TPU])
+    else:
+        po.texels_per_unit = float(UNWRAP_RESOLUTION / np.sqrt(area / 0.6)) if area > 0 else 1.0
     po.padding = 0
     po.bilinear = False
     po.blockAlign = False
@@ -366,7 +387,7 @@ def _run_workers(jobs: dict, names: dict, workers: int, timeout: float, target=N
     return results
 
 
-def _unwrap_all(scene, objs: list[int], cache_dir, workers, timeout, progress) -> dict:
+def _unwrap_all(scene, objs: list[int], cache_dir, workers, timeout, progress, tpu) -> dict:
     charts: dict = {}
     jobs: dict = {}
     paths: dict = {}
@@ -377,6 +398,9 @@ def _unwrap_all(scene, objs: list[int], cache_dir, workers, timeout, progress) -
         pos = scene.positions[o.vert_start:o.vert_start + o.vert_count]
         area = float(_tri_area(pos[tris]).sum())
         opts = chart_options_for(o.tri_count, area)
+        capped = unwrap_density(area, tpu)
+        if capped is not None:
+            opts = {**opts, UNWRAP_TPU: capped}
         path = None
         if cache_dir is not None:
             key = cache_key(pos, tris, opts)
@@ -525,7 +549,7 @@ def build_atlas(scene, *, texels_per_unit: float | None = None, max_size: int = 
         return _keep_uvs(scene, objs, tpu, max_size, padding)
     if cache_dir is _default:
         cache_dir = default_cache_dir()
-    charts = _unwrap_all(scene, objs, cache_dir, workers, timeout, progress)
+    charts = _unwrap_all(scene, objs, cache_dir, workers, timeout, progress, tpu)
 
     # pack: one uv mesh per object with its non-dropped triangles
     meshes, kept = [], {}

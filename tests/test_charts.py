@@ -155,6 +155,32 @@ def test_cache_hit_does_not_unwrap(tmp_path):
     assert np.array_equal(a1.uvs, a2.uvs) and a1.sizes == a2.sizes
 
 
+def test_small_objects_unwrap_no_finer_than_the_lightmap_needs(tmp_path):
+    """An object whose own unwrap rule (UNWRAP_RESOLUTION texels across) is finer than
+    UNWRAP_OVERSAMPLE x the lightmap's density is unwrapped at that cap: its charts keep their
+    shapes to a fraction of a lightmap texel, the cap is part of the cache key, and large
+    objects (the Cornell box's walls) keep the options they had."""
+    (_, p, t), = read_obj(XATLAS_MODELS / "cube.obj")
+    p = np.asarray(p, np.float64) * 0.1  # a 10-20 cm box
+    area = float(_tri_area(p[t]).sum())
+    own = charts.UNWRAP_RESOLUTION / np.sqrt(area / 0.6)
+    tpu = 4.0
+    cap = charts.unwrap_density(area, tpu)
+    assert cap == charts.UNWRAP_OVERSAMPLE * tpu < own
+    assert charts.unwrap_density(area, own) is None and charts.unwrap_density(0.0, tpu) is None
+    assert charts.unwrap_density(4.0, 50.0) is None  # a 2 m wall at the Cornell box's density
+    opts = charts.chart_options_for(len(t), area)
+    fine = charts.unwrap_object(p, t, opts)
+    coarse = charts.unwrap_object(p, t, {**opts, charts.UNWRAP_TPU: cap})
+    assert np.array_equal(fine["idx"], coarse["idx"]) and np.array_equal(fine["chart"], coarse["chart"])
+    edges = lambda r: np.linalg.norm(r["uv"][r["idx"]] - np.roll(r["uv"][r["idx"]], 1, axis=1), axis=2)  # noqa: E731
+    assert np.abs(edges(fine) - edges(coarse)).max() < 0.05 / tpu  # a twentieth of a texel
+    assert charts.cache_key(p, t, opts) != charts.cache_key(p, t, {**opts, charts.UNWRAP_TPU: cap})
+    sc = scene_from_parts([("box", p, t)])
+    a = build_atlas(sc, texels_per_unit=tpu, cache_dir=tmp_path, workers=0)
+    assert len(list(tmp_path.rglob("*.npz"))) == 1 and a.uvs.any()
+
+
 def test_cache_dir_env(monkeypatch, tmp_path):
     monkeypatch.setenv("BAKER_CACHE_DIR", str(tmp_path / "c"))
     assert charts.default_cache_dir() == tmp_path / "c" / "charts"
