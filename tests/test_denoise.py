@@ -251,3 +251,31 @@ def test_denoised_path_bake_filters_its_direct_and_indirect_parts_apart():
     assert np.allclose(again, res.lightmaps[0], rtol=1e-6, atol=1e-7)
     raw = baker.bake(point_over_plane(), write=False, samples=32, denoise=False)
     assert raw.films[0].direct is None
+
+
+def test_dilate_fills_each_ring_from_the_texels_filled_before_it():
+    """post.dilate: ring by ring, an empty texel takes the mean of its filled 8-neighbours
+    (those filled before the ring: brute force here); filled texels never change."""
+    from baker.post import dilate
+
+    rng = np.random.default_rng(8)
+    filled = rng.random((12, 17)) > 0.8
+    img = rng.random((12, 17, 3)).astype(np.float32)
+    out, grown = dilate(img, filled, 2)
+    ref, mask = img.astype(np.float64).copy(), filled.copy()
+    for _ in range(2):
+        new, new_mask = ref.copy(), mask.copy()
+        for y in range(12):
+            for x in range(17):
+                if mask[y, x]:
+                    continue
+                nb = [(yy, xx) for yy in range(y - 1, y + 2) for xx in range(x - 1, x + 2)
+                      if 0 <= yy < 12 and 0 <= xx < 17 and (yy, xx) != (y, x) and mask[yy, xx]]
+                if nb:
+                    new[y, x] = np.mean([ref[p] for p in nb], axis=0)
+                    new_mask[y, x] = True
+        ref, mask = new, new_mask
+    assert np.array_equal(grown, mask) and not mask.all()
+    assert np.allclose(out, ref, rtol=1e-6) and np.array_equal(out[filled], img[filled])
+    flat, _ = dilate(img[..., 0], filled, 2)  # one channel, (H,W)
+    assert np.allclose(flat, out[..., 0])
