@@ -160,15 +160,19 @@ def _xatlas_chart_options(opts: dict):
     return co
 
 
+def _own_density(area: float) -> float:
+    """Texels per metre that put an object of ``area`` m^2 about UNWRAP_RESOLUTION across."""
+    return float(UNWRAP_RESOLUTION / np.sqrt(area / 0.6)) if area > 0 else 1.0
+
+
 def unwrap_density(area: float, texels_per_unit: float) -> float | None:
     """The texels per metre an object of ``area`` m^2 is unwrapped at, where the lightmap's
     density caps it (UNWRAP_OVERSAMPLE x ``texels_per_unit``), else None (the object's own
-    UNWRAP_RESOLUTION rule; the options, and with them the cache key, stay as they were)."""
+    `_own_density`; the options, and with them the cache key, stay as they were)."""
     if not area > 0:
         return None
-    own = UNWRAP_RESOLUTION / np.sqrt(area / 0.6)
     cap = UNWRAP_OVERSAMPLE * float(texels_per_unit)
-    return float(cap) if own > cap else None
+    return float(cap) if _own_density(area) > cap else None
 
 
 def cache_key(positions: np.ndarray, triangles: np.ndarray, options: dict) -> str:
@@ -209,10 +213,7 @@ def unwrap_object(positions: np.ndarray, triangles: np.ndarray, options: dict) -
     a = _new_atlas()
     a.add_mesh(p, t)
     po = xatlas.PackOptions()
-    if options.get(UNWRAP_TPU):
-        po.texels_per_unit = float(options[UNWRAP_TPU])
-    else:
-        po.texels_per_unit = float(UNWRAP_RESOLUTION / np.sqrt(area / 0.6)) if area > 0 else 1.0
+    po.texels_per_unit = float(options.get(UNWRAP_TPU) or _own_density(area))
     po.padding = 0
     po.bilinear = False
     po.blockAlign = False

@@ -8,8 +8,9 @@ For each scene (blend_files/*.blend, built by scripts/make_blend_files.py), in o
 1. **baker**: one full bake per method (path tracer, radiosity), default settings (or
    ``--samples``; denoised, as by default), written to a temporary folder with a fresh chart
    cache (a cold bake: xatlas unwraps every object; the Sobol tables, constants made once
-   per machine like the compiled kernels, come from the user's cache): wall time of the ``baker.bake`` call (load, charts, texels, path
-   tracing, denoising, writing the outputs), texels, rays (the manifest's count), rays/s over
+   per machine like the compiled kernels, come from the user's cache): wall time of the
+   ``baker.bake`` call (load, charts, texels, path tracing, denoising, writing the outputs),
+   texels, rays (the manifest's count), rays/s over
    the whole bake and over the path-tracing stage alone. The Embree wrapper is instrumented
    (``Accel.intersect`` / ``Accel.occluded`` wrapped) to count closest-hit and shadow rays
    separately and the seconds spent inside those calls.
