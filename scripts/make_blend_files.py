@@ -1,4 +1,4 @@
-"""Build the demo / test .blend files from the shared scenes, reproducibly.
+"""Build the demo / test .blend files, reproducibly, from files in the repository alone.
 
     python scripts/make_blend_files.py [--out DIR]
 
@@ -14,15 +14,13 @@ the short box into leftWall, etc.); its ``usemtl`` names are right, so the impor
 material. Each box's "Bottom Face" duplicates its right face (a quirk of the data set); the
 importer drops the exact duplicates, so each box has 5 faces.
 
-``BAKER_SHARED`` overrides the location of the shared folder (default: ``../shared`` beside
-the repository).
+The Cornell box's OBJ/MTL are the package's own copy (``baker/data/``, with its README).
 """
 
 from __future__ import annotations
 
 import argparse
 import math
-import os
 import sys
 from pathlib import Path
 
@@ -31,11 +29,6 @@ OBJECT_NAMES = ("floor", "ceiling", "backWall", "rightWall", "leftWall", "shortB
                 "light")
 CAMERA_FOV_DEG = 39.3077  # the classic Cornell box camera
 CAMERA_LOCATION = (0.0, -3.94, 1.0)  # Blender coordinates: the open side faces -Y
-
-
-def shared_dir() -> Path:
-    env = os.environ.get("BAKER_SHARED")
-    return Path(env) if env else REPO.parent / "shared"
 
 
 def read_mtl(path: Path) -> dict[str, dict[str, tuple[float, float, float]]]:
@@ -72,10 +65,10 @@ def lambertian(bpy, name: str, kd, ke=(0.0, 0.0, 0.0)):
     return mat
 
 
-def make_cornell_box(out: Path, shared: Path | None = None) -> Path:
+def make_cornell_box(out: Path) -> Path:
     import bpy
 
-    src = (shared or shared_dir()) / "scenes" / "cornell_box"
+    src = REPO / "baker" / "data"
     obj = src / "CornellBox-Original.obj"
     mtl = read_mtl(src / "CornellBox-Original.mtl")
     bpy.ops.wm.read_factory_settings(use_empty=True)
@@ -139,7 +132,7 @@ def make_cornell_box(out: Path, shared: Path | None = None) -> Path:
 
 # ----------------------------------------------------------------------------- benchmark scenes
 #
-# Three more scenes for scripts/bench.py, built from code alone (no shared data) and
+# Three more scenes for scripts/bench.py, built from code alone and
 # deterministically (a seeded random.Random, meshes from explicit vertex lists or bpy.ops
 # primitives with explicit sizes). Every surface is Lambertian (Principled BSDF, roughness 1,
 # Specular IOR Level 0, metallic 0), which Cycles reduces to a Diffuse BSDF.

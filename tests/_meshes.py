@@ -11,9 +11,9 @@ import numpy as np
 
 from baker.scene import Material, from_objects
 
-SHARED = Path(os.environ.get("BAKER_SHARED", Path(__file__).resolve().parents[2] / "shared")) / "scenes"
-XATLAS_MODELS = SHARED / "xatlas_models"
-CORNELL = SHARED / "cornell_box" / "CornellBox-Original.obj"
+REPO = Path(__file__).resolve().parents[1]
+XATLAS_MODELS = REPO / "tests" / "fixtures" / "xatlas_models"  # xatlas' test meshes (MIT, LICENSE.xatlas)
+CORNELL = REPO / "baker" / "data" / "CornellBox-Original.obj"
 
 
 def read_obj(path) -> list[tuple[str, np.ndarray, np.ndarray]]:

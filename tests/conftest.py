@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
-SHARED = Path(os.environ.get("BAKER_SHARED", REPO.parent / "shared"))
+XATLAS_MODELS = REPO / "tests" / "fixtures" / "xatlas_models"
 CORNELL_OBJ = REPO / "baker" / "data" / "CornellBox-Original.obj"
 CORNELL_BLEND = REPO / "blend_files" / "cornell_box.blend"
 
@@ -20,6 +20,27 @@ def have_bpy() -> bool:
         return True
     except ImportError:
         return False
+
+
+def _skip_fails_in_ci(rep) -> None:
+    """Under CI (CI=true) a skip is a failure: everything CI needs is installed there, so a
+    skipped test is a test that silently stopped running."""
+    if rep.skipped and os.environ.get("CI", "").lower() in ("1", "true", "yes") \
+            and not hasattr(rep, "wasxfail"):
+        rep.outcome = "failed"
+        rep.longrepr = f"skipped under CI (a skip is a failure there): {rep.longrepr}"
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_makereport(item, call):
+    outcome = yield
+    _skip_fails_in_ci(outcome.get_result())
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_make_collect_report(collector):
+    outcome = yield
+    _skip_fails_in_ci(outcome.get_result())
 
 
 @pytest.fixture(autouse=True)

@@ -35,8 +35,6 @@ def _meta(scene):
 
 def test_cornell_box_is_reproducible(tmp_path):
     mod = _script()
-    if not (mod.shared_dir() / "scenes" / "cornell_box").is_dir():
-        pytest.skip("the shared scenes folder is not here (set BAKER_SHARED)")
     rebuilt = mod.make_cornell_box(tmp_path / "cornell_box.blend")
     a, b = load_blend(CORNELL), load_blend(rebuilt)
     for k in ("positions", "triangles", "corner_normals", "corner_uvs", "tri_object",

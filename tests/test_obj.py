@@ -7,7 +7,7 @@ from baker.errors import InputError
 from baker.obj import load_obj
 from baker.scene import Light, World, Camera, load, save, validate
 
-from conftest import CORNELL_OBJ, SHARED
+from conftest import CORNELL_OBJ, XATLAS_MODELS
 
 
 def test_cornell_box_objects_and_materials():
@@ -25,13 +25,6 @@ def test_cornell_box_objects_and_materials():
     p = s.triangle_positions().astype(np.float64)
     area = 0.5 * np.linalg.norm(np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]), axis=1).sum()
     assert 25 < area < 28
-
-
-def test_shared_copy_is_identical():
-    shared = SHARED / "scenes" / "cornell_box" / "CornellBox-Original.obj"
-    if not shared.exists():
-        pytest.skip("shared/ not present")
-    assert shared.read_bytes() == CORNELL_OBJ.read_bytes()
 
 
 def write(tmp_path, text, name="m.obj"):
@@ -99,10 +92,10 @@ def test_binary_and_missing(tmp_path):
 
 def test_xatlas_fixtures_read():
     for name in ("cube", "degenerate_edge", "double_sided", "duplicate_edge", "zero_length_edge", "gazebo"):
-        s = load_obj(SHARED / "scenes" / "xatlas_models" / f"{name}.obj")
+        s = load_obj(XATLAS_MODELS / f"{name}.obj")
         assert s.num_triangles > 0
     with pytest.raises(InputError) as e:
-        load_obj(SHARED / "scenes" / "xatlas_models" / "zero_area_face.obj")
+        load_obj(XATLAS_MODELS / "zero_area_face.obj")
     assert e.value.code == "E-DEGENERATE-MESH"
 
 
