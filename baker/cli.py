@@ -36,7 +36,9 @@ def _parser() -> argparse.ArgumentParser:
     b.add_argument("--max-size", type=int, default=2048, help="largest atlas side in texels (default 2048)")
     b.add_argument("--samples", type=int, default=None,
                    help="paths per texel (default 128; radiosity: rays per texel, default 64)")
-    b.add_argument("--bounces", type=int, default=8, help="indirect bounces, 0 = direct only (default 8)")
+    b.add_argument("--bounces", type=int, default=None,
+                   help="cap the indirect bounces, 0 = direct only (default: unbounded, paths end "
+                        "by Russian roulette without bias)")
     b.add_argument("--adaptive-error", type=float, default=None, metavar="F",
                    help="adaptive sampling: stop a texel once its relative error is below F "
                         "(--samples is then the maximum)")
@@ -66,7 +68,8 @@ def _parser() -> argparse.ArgumentParser:
                    help="radiosity: texel block side of a patch (default 0: automatic)")
     b.add_argument("--keep-uvs", action="store_true", help="use the existing LightmapUV layer as is")
     b.add_argument("--clamp-world", action="store_true",
-                   help="set negative pixels of the world map to 0 (reported); many HDRIs have tiny ones")
+                   help="set negative pixels of the world map to 0 however many (reported); "
+                        "negligible ones, like those of most HDRIs, are set to 0 without it")
     b.add_argument("--allow-external-files", action="store_true",
                    help="let the .blend read images from outside its folder (only for files you trust)")
     b.add_argument("--max-memory", type=float, default=None, metavar="GB",

@@ -19,6 +19,7 @@ import numpy as np
 from . import __version__
 from .errors import InputError, SettingsError
 from .scene import Scene
+from .settings import MAX_BOUNCES
 
 QUANTITY = "incident diffuse lighting E/pi, linear Rec.709 (outgoing radiance = albedo x texel)"
 UV_LAYER = "LightmapUV"
@@ -38,7 +39,7 @@ class BakeSettings:
     max_size: int = 2048
     padding: int = 2
     samples: int | None = None  # paths (radiosity: rays) per texel; None: DEFAULT_SAMPLES[method]
-    bounces: int = 8
+    bounces: int | None = None  # a cap on the path length; None: unbounded (Russian roulette)
     seed: int = 0
     threads: int | None = None
     max_memory: float | None = None  # bytes; None: 80 % of this machine's memory
@@ -46,7 +47,8 @@ class BakeSettings:
     method: str = "path"
     keep_uvs: bool = False
     leak_guard: bool = True
-    clamp_world: bool = False  # opt-in repair: negative world-map pixels -> 0 (reported)
+    clamp_world: bool = False  # negative world-map pixels -> 0 however many (reported); negligible
+    # ones (envmap.NEGLIGIBLE_NEGATIVE) are set to 0 without it
     allow_external_files: bool = False  # let a .blend read images from outside its folder
     adaptive_error: float | None = None  # stop texels whose relative error is below this
     min_samples: int = 16  # samples every texel gets before adaptive sampling judges it
@@ -60,6 +62,12 @@ class BakeSettings:
     #  and only the Cornell box's raw bake better, 20 % vs 24 % RMSE, 2.38 % vs 2.50 % denoised)
     denoise: bool = True  # OpenImageDenoise's lightmap filter, energy kept per chart; the raw bake is kept too
     light_selection: str = "local"  # local (by irradiance at the point) | power | uniform
+
+    @property
+    def max_bounces(self) -> int:
+        """The path length the integrators run to: the user's cap, else MAX_BOUNCES (where
+        Russian roulette has ended every path)."""
+        return MAX_BOUNCES if self.bounces is None else int(self.bounces)
 
     def resolved(self) -> "BakeSettings":
         """These settings with the method's default filled in where ``samples`` is None."""
@@ -78,9 +86,9 @@ class BakeSettings:
         if not 1 <= int(self.samples) <= PATH_SAMPLES_MAX:
             bad("samples", f"must be between 1 and {PATH_SAMPLES_MAX}, got {self.samples}",
                 "use e.g. --samples 64", "E-SAMPLES")
-        if not 0 <= int(self.bounces) <= 1024:
-            bad("bounces", f"must be between 0 and 1024, got {self.bounces}",
-                "use e.g. --bounces 8", "E-BOUNCES")
+        if self.bounces is not None and not 0 <= int(self.bounces) <= MAX_BOUNCES:
+            bad("bounces", f"must be between 0 and {MAX_BOUNCES}, got {self.bounces}",
+                "omit it (unbounded, the default) or use e.g. --bounces 8", "E-BOUNCES")
         if not 16 <= int(self.max_size) <= 16384:
             bad("max_size", f"must be between 16 and 16384, got {self.max_size}",
                 "use e.g. --max-size 2048", "E-ATLAS-SIZE")
@@ -234,12 +242,12 @@ def bake(source=None, *, out: str | Path | None = None, write: bool = True,
 
     say("load", 0.0)
     scene = load_scene(source, check=False, allow_external_files=cfg.allow_external_files)
-    repairs = []
-    if cfg.clamp_world:
-        from .envmap import clamp_negative_world
+    from .envmap import clamp_negative_world
 
-        scene, note = clamp_negative_world(scene)
-        repairs += [note] if note else []
+    # negligible negative world-map pixels are always repaired, material ones on request;
+    # validate refuses what is left
+    scene, note = clamp_negative_world(scene, force=cfg.clamp_world)
+    repairs = [note] if note else []
     from .scene import validate
 
     scene = validate(scene)
@@ -272,7 +280,7 @@ def bake(source=None, *, out: str | Path | None = None, write: bool = True,
             rad = bake_radiosity(scene, atlas, accel, lights, env, integ, texel_sets, cfg, say, cancel)
             images, films = rad.images, rad.films
             variances = [None] * len(images)
-        ps = PathSettings(samples=cfg.samples, bounces=cfg.bounces, seed=cfg.seed,
+        ps = PathSettings(samples=cfg.samples, bounces=cfg.max_bounces, seed=cfg.seed,
                           adaptive_error=cfg.adaptive_error, min_samples=cfg.min_samples)
         from .raster import TexelJitter
 
@@ -292,7 +300,7 @@ def bake(source=None, *, out: str | Path | None = None, write: bool = True,
 
             return idx, keys, points
 
-        if rad is None and cfg.guide_depth > 0 and cfg.bounces > 0 and not lights.empty:
+        if rad is None and cfg.guide_depth > 0 and cfg.max_bounces > 0 and not lights.empty:
             say("guide", 0.0)
             integ.guide = _plan_guide(scene, atlas, integ, texel_sets, texel_points, cfg, cancel)
         for i, tx in enumerate(texel_sets if rad is None else ()):
@@ -442,13 +450,13 @@ def preflight(scene: Scene, atlas, cfg: BakeSettings) -> dict:
     from .integrators.path import ALL_LIGHTS_MAX, DIMS_PER_VERTEX, PATHS_PER_BATCH
 
     texels = float(sum(w * h for w, h in atlas.sizes))
-    dims = 2 + DIMS_PER_VERTEX * (min(cfg.bounces, 16) + 1)
+    dims = 2 + DIMS_PER_VERTEX * (min(cfg.max_bounces, 16) + 1)
     threads = cfg.threads or default_threads()
     film = 56 * (3 if cfg.denoise else 1)  # a denoised bake keeps the direct and indirect parts too
     per_texel = 96 + film + 8 * dims + 24  # raster, film, sampler shift, image
     memory = (texels * per_texel + PATHS_PER_BATCH * 1024 * (threads + 1)
               + scene.num_triangles * 400 + 64e6)
-    depth = 1 + min(cfg.bounces, 1.75)  # vertices per path: Russian roulette keeps them few
+    depth = 1 + min(cfg.max_bounces, 1.75)  # vertices per path: Russian roulette keeps them few
     # a shadow ray and a bounce per vertex; the first vertex samples every light (up to 8)
     extra = max(0, min(len(scene.lights), ALL_LIGHTS_MAX) - 1)
     rays = 0.73 * texels * cfg.samples * (2 * depth + extra)

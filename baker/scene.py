@@ -224,7 +224,7 @@ def validate(scene: Scene) -> Scene:
         if tex_i == scene.world.texture:
             from .envmap import check_map
 
-            check_map(tex)  # E-BAD-ENVMAP / E-NAN-ENVMAP / E-NEGATIVE-ENVMAP, subject "world"
+            check_map(tex)  # E-BAD-ENVMAP / E-NAN-ENVMAP / E-NEGATIVE-ENVMAP (material), subject "world"
             continue
         if tex.ndim != 3 or tex.shape[2] != 3 or tex.shape[0] < 1 or tex.shape[1] < 1:
             raise InputError(f"image {tex_i} has shape {tex.shape}, expected (H, W, 3)",

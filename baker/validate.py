@@ -11,8 +11,11 @@ Exit status 0 when every threshold holds, 1 otherwise, 2 for bad input (BakeErro
 
 Texel space. Cycles bakes its Diffuse pass (Direct + Indirect, Color off) into the same
 ``LightmapUV`` layer, every material reduced to a Diffuse BSDF of its base colour (textures
-kept), adaptive sampling and denoising off, the bake's bounce limit, with ``SEEDS`` seeds of
-``spp / SEEDS`` samples each: every texel gets a reference mean and the variance of that mean.
+kept), adaptive sampling and denoising off, with ``SEEDS`` seeds of ``spp / SEEDS`` samples
+each: every texel gets a reference mean and the variance of that mean. Cycles' total and
+diffuse bounce limit is the bake's (`reference_bounces`): ``UNBOUNDED_BOUNCES`` (1024, Cycles'
+maximum) for an unbounded bake (manifest ``bounces`` null), the cap for a capped one, and 8 for
+a manifest without ``bounces`` (written when every bake was capped at 8).
 Compared texels are those both bakers treat alike (valid, not moved by the leak guard, centre
 inside its triangle, fully covered) and farther than two texel widths from an emitter (there
 irradiance changes by orders of magnitude inside one texel and both estimators are
@@ -41,10 +44,17 @@ Denoised bakes (the default; the manifest names the raw lightmap beside the deno
 bias, RMSE, alignment and the cameras judge the denoised lightmap, the one that ships; the
 Z-test and the dispersion check judge the raw one, whose noise the saved variance describes.
 
+Truncation gap (capped bakes only; information, not judged): a capped bake is judged against
+Cycles at its cap, so the light the cap leaves out is not an error there. A second texel
+reference at ``UNBOUNDED_BOUNCES`` (``TRUNCATION_SEEDS`` seeds, no cameras, cached beside the
+first as ``reference_unbounded.npz``) gives sum(capped Cycles) / sum(unbounded Cycles) - 1
+over the compared texels (luminance): how much darker the bake is because of its cap. A gap
+beyond ``TRUNCATION_FLAG`` (1 %) is a warning.
+
 Besides those, two structural checks. Alignment: a matched filter for a sub-texel offset
 (the residual b - c correlated with Cycles' lighting gradient along x and y, t-tested per
-object, Sidak-corrected): a lightmap moved by one texel, or smeared along the gradient, fails
-it. Dispersion (only when the bake saved its variance): a mean z^2 below ``DISPERSION_MIN``
+object, Sidak-corrected over the two tests of every object tested): a lightmap moved by one
+texel, or smeared along the gradient, fails it. Dispersion (only when the bake saved its variance): a mean z^2 below ``DISPERSION_MIN``
 means the lightmap is smoother than its own samples allow (blurred or filtered after baking).
 
 Default thresholds, measured on the bundled Cornell box at default settings (64 samples):
@@ -71,11 +81,12 @@ import sys
 import time
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
-from typing import Callable
+from typing import Callable, NamedTuple
 
 import numpy as np
 
 from .errors import InputError
+from .settings import MAX_BOUNCES as UNBOUNDED_BOUNCES  # Cycles' max_bounces maximum (1024)
 
 LUMA = np.array([0.2126, 0.7152, 0.0722])
 SEEDS = 4
@@ -94,6 +105,10 @@ FAIL_DELTA_E = 3.0
 DISPERSION_MIN = 0.6  # mean z^2 below this (bake variance known): the lightmap is too smooth
 TIME_BUDGET = 180.0
 REFERENCE_FILE = "reference.npz"
+REFERENCE_UNBOUNDED_FILE = "reference_unbounded.npz"  # a capped bake's unbounded reference
+OLD_DEFAULT_BOUNCES = 8  # manifests without "bounces" predate unbounded bakes: baked at 8
+TRUNCATION_SEEDS = 2  # seeds of the unbounded reference (it only has to give one mean)
+TRUNCATION_FLAG = 0.01  # a |truncation gap| above this is flagged in the summary (not judged)
 REPORT_FORMAT = "baker-validation"
 
 
@@ -213,7 +228,8 @@ class Reference:
 
     texel_seeds: per atlas, (K, H, W, 3) float32 Cycles Diffuse bakes, one per seed
     cameras:     {camera name: (H, W, 3) float32 scene-linear diffuse render}
-    key:         what it was computed from (blend hash, sizes, samples, bounces, ...)
+    key:         what it was computed from (blend hash, sizes, samples, Cycles' bounce
+                 limit, ...); `reference_key`, plus the seeds it got
     """
 
     texel_seeds: list
@@ -245,21 +261,47 @@ class Reference:
         return cls(seeds, cams, meta["key"], meta.get("seconds", {}))
 
 
-def reference_key(bake: Bake, spp: int, resolution: int) -> dict:
+def bounce_cap(settings: dict) -> int | None:
+    """The bake's bounce cap from its manifest ``settings``; None for an unbounded bake.
+
+    ``bounces`` null is unbounded (Russian roulette ends the paths), and so is a cap of
+    UNBOUNDED_BOUNCES or more (the bake's own path length limit); a missing ``bounces`` is a
+    manifest written before bakes were unbounded, when every bake was capped at
+    OLD_DEFAULT_BOUNCES."""
+    if "bounces" not in settings:
+        return OLD_DEFAULT_BOUNCES
+    b = settings["bounces"]
+    return None if b is None or int(b) >= UNBOUNDED_BOUNCES else int(b)
+
+
+def reference_bounces(settings: dict) -> int:
+    """Cycles' total and diffuse bounce limit for the reference of a bake with manifest
+    ``settings``: the bake's cap, UNBOUNDED_BOUNCES for an unbounded bake."""
+    cap = bounce_cap(settings)
+    return UNBOUNDED_BOUNCES if cap is None else cap
+
+
+def reference_key(bake: Bake, spp: int, resolution: int, bounces: int | None = None) -> dict:
+    """What a reference is computed from; ``bounces`` is Cycles' bounce limit (default
+    `reference_bounces` of the bake). A reference is reused only when its key is equal."""
+    if bounces is None:
+        bounces = reference_bounces(bake.manifest["settings"])
     h = hashlib.sha256()
     with open(bake.blend, "rb") as f:
         for chunk in iter(lambda: f.read(1 << 20), b""):
             h.update(chunk)
     return {"blend_sha256": h.hexdigest(), "sizes": [list(s) for s in bake.atlas.sizes],
-            "spp": int(spp), "bounces": int(bake.manifest["settings"].get("bounces", 8)),
+            "spp": int(spp), "bounces": int(bounces),
             "resolution": int(resolution), "camera_denoise": True, "reference_version": 1}
 
 
 def compute_reference(bake: Bake, *, spp: int = DEFAULT_SPP, resolution: int = RESOLUTION,
                       threads: int | None = None, time_budget: float | None = None,
-                      cameras: bool = True, progress=None, t0: float | None = None) -> Reference:
-    """Cycles Diffuse bakes (SEEDS seeds of spp // SEEDS samples; fewer seeds, at least 2,
-    when the time budget would be exceeded) and the diffuse camera renders."""
+                      cameras: bool = True, progress=None, t0: float | None = None,
+                      bounces: int | None = None, seeds: int = SEEDS) -> Reference:
+    """Cycles Diffuse bakes (``seeds`` seeds of spp // SEEDS samples; fewer seeds, at least 2,
+    when the time budget would be exceeded) and the diffuse camera renders, at Cycles' bounce
+    limit ``bounces`` (default `reference_bounces` of the bake)."""
     from .blender.cycles import bake_diffuse
     from .blender.extract import quiet_stdout
     from .blender.render import render_cameras
@@ -267,12 +309,13 @@ def compute_reference(bake: Bake, *, spp: int = DEFAULT_SPP, resolution: int = R
     say = progress or (lambda stage, frac: None)
     t0 = time.perf_counter() if t0 is None else t0
     per_seed = max(1, int(spp) // SEEDS)
-    bounces = int(bake.manifest["settings"].get("bounces", 8))
+    if bounces is None:
+        bounces = reference_bounces(bake.manifest["settings"])
     atlas_of = {o["name"]: int(o["atlas"]) for o in bake.manifest["objects"]}
     runs, seconds = [], {}
-    for k in range(SEEDS):
+    for k in range(seeds):
         ts = time.perf_counter()
-        say("cycles", k / SEEDS)
+        say("cycles", k / seeds)
         with quiet_stdout():
             imgs = bake_diffuse(bake.blend, list(bake.atlas.sizes), atlas_of_object=atlas_of,
                                 samples=per_seed, seed=1000 + k, threads=threads,
@@ -293,7 +336,7 @@ def compute_reference(bake: Bake, *, spp: int = DEFAULT_SPP, resolution: int = R
                               seed=7, bounces=bounces, threads=threads, denoise=True,
                               progress=lambda f: say("camera", f))
         seconds["camera_renders"] = round(time.perf_counter() - ts, 2)
-    key = reference_key(bake, spp, resolution)
+    key = reference_key(bake, spp, resolution, bounces)
     key["seeds"] = len(runs)
     key["spp_per_seed"] = per_seed
     return Reference(seeds, cams, key, seconds)
@@ -304,6 +347,22 @@ def _key_matches(ref: Reference, key: dict, cameras: bool) -> bool:
         return False
     k = {a: b for a, b in ref.key.items() if a not in ("seeds", "spp_per_seed")}
     return k == key and (bool(ref.cameras) or not cameras)
+
+
+def _cached_reference(candidates, key: dict, cameras: bool, name: str = REFERENCE_FILE):
+    """The first of ``candidates`` (References, ``.npz`` files, report folders) whose reference
+    has ``key``; a folder's is its file ``name``, a file's the file itself or, for another
+    ``name``, the file ``name`` beside it. None when none matches."""
+    for cand in candidates:
+        if isinstance(cand, Reference):
+            r = cand
+        else:
+            f = Path(cand)
+            f = f / name if f.is_dir() else (f if name == REFERENCE_FILE else f.with_name(name))
+            r = Reference.load(f) if f.exists() else None
+        if _key_matches(r, key, cameras):
+            return r
+    return None
 
 
 # ----------------------------------------------------------------------------- metrics
@@ -386,8 +445,40 @@ def alignment(b_img: np.ndarray, c_img: np.ndarray, var_img: np.ndarray, mask: n
     return out
 
 
+class _AtlasPart(NamedTuple):
+    """One atlas's per-texel inputs to the metrics, H x W its size, N its covered texels.
+
+    index:       atlas index
+    texels:      its `baker.raster.Texels`
+    compared:    (N,) bool over ``texels``, the texels compared (`compared_texels`)
+    baker:       (H, W) float64 luminance of the lightmap that ships (denoised if denoised)
+    raw:         (H, W) float64 luminance of the raw lightmap (``baker`` when not denoised)
+    cycles:      (H, W) float64 luminance of Cycles' mean over its seeds
+    var_cycles:  (H, W) float64 variance of that mean, smoothed over SMOOTH x SMOOTH texels
+    var_baker:   (H, W) float64 variance of the raw lightmap's mean, smoothed likewise
+    source:      where ``var_baker`` comes from, in words
+    align:       {object index: `alignment` result} for the objects with compared texels
+    denoised:    the atlas has a raw lightmap beside the denoised one
+    """
+
+    index: int
+    texels: object
+    compared: np.ndarray
+    baker: np.ndarray
+    raw: np.ndarray
+    cycles: np.ndarray
+    var_cycles: np.ndarray
+    var_baker: np.ndarray
+    source: str
+    align: dict
+    denoised: bool
+
+
 def texel_metrics(bake: Bake, ref: Reference, alpha: float = ALPHA, worst: int = WORST) -> dict:
-    """Texel-space metrics of every atlas and object; see the module docstring."""
+    """Texel-space metrics of every atlas and object; see the module docstring. Besides the
+    metrics, the dict gives the Sidak thresholds and the test counts they were computed for:
+    ``z_critical`` over ``texels_compared`` texels, ``t_critical_alignment`` over
+    ``alignment_tests`` t-tests (two axes per object with enough texels)."""
     names = [o.name for o in bake.scene.objects]
     spp_bake = int(bake.manifest["settings"].get("samples", bake.manifest["stats"].get("samples", 64)))
     per_seed = int(ref.key.get("spp_per_seed", 1))
@@ -423,19 +514,23 @@ def texel_metrics(bake: Bake, ref: Reference, alpha: float = ALPHA, worst: int =
         align = {}
         for o in np.unique(labels[mask]):
             align[int(o)] = alignment(b_img, c_img, var_b + var_c, mask & (labels == o))
-        parts.append((i, tx, ok, b_img, r_img, c_img, var_c, var_b, s2, source, align, raw is not None))
-    n_all = sum(int(p[2].sum()) for p in parts)
+        parts.append(_AtlasPart(i, tx, ok, b_img, r_img, c_img, var_c, var_b, source, align,
+                                raw is not None))
+    n_all = sum(int(p.compared.sum()) for p in parts)
     z_crit = sidak_z(alpha, n_all)
-    n_align = sum(len(p[9]) for p in parts) * 2
+    # the family of alignment tests: two axes of every object that `alignment` t-tested (one
+    # with too few texels gets no t and is not judged)
+    n_align = 2 * sum("t" in al for p in parts for al in p.align.values())
     t_crit = sidak_z(alpha, n_align) if n_align else 0.0
     atlases, worst_rows = [], []
-    for i, tx, ok, b_img, r_img, c_img, var_c, var_b, s2, source, align, has_raw in parts:
+    for part in parts:
+        i, tx, ok, align, has_raw = part.index, part.texels, part.compared, part.align, part.denoised
         pix = tx.pixel[ok]
-        b = b_img.reshape(-1)[pix]
-        r = r_img.reshape(-1)[pix]
-        c = c_img.reshape(-1)[pix]
-        vc = var_c.reshape(-1)[pix]
-        vb = var_b.reshape(-1)[pix]
+        b = part.baker.reshape(-1)[pix]
+        r = part.raw.reshape(-1)[pix]
+        c = part.cycles.reshape(-1)[pix]
+        vc = part.var_cycles.reshape(-1)[pix]
+        vb = part.var_baker.reshape(-1)[pix]
         sd = np.sqrt(vb + vc)
         z = np.where(sd > 0, (r - c) / np.where(sd > 0, sd, 1), np.where(r == c, 0.0, np.inf))
         obj = bake.scene.tri_object[tx.triangle[ok]]
@@ -469,7 +564,7 @@ def texel_metrics(bake: Bake, ref: Reference, alpha: float = ALPHA, worst: int =
         st["objects"] = objects
         st["index"] = i
         st["width"], st["height"] = tx.width, tx.height
-        st["variance_source"] = source
+        st["variance_source"] = part.source
         st["variance_from_bake"] = bake.variances[i] is not None
         st["denoised"] = has_raw
         atlases.append(st)
@@ -492,9 +587,34 @@ def texel_metrics(bake: Bake, ref: Reference, alpha: float = ALPHA, worst: int =
                          "cycles_rgb": ref.texel_seeds[i].mean(axis=0)}
     worst_rows.sort(key=lambda r: -abs(r["z"]))
     return {"alpha": alpha, "z_critical": z_crit, "t_critical_alignment": t_crit,
-            "texels_compared": n_all,
+            "texels_compared": n_all, "alignment_tests": n_align,
             "seeds": int(ref.texel_seeds[0].shape[0]), "spp_per_seed": per_seed,
             "bake_samples": spp_bake, "atlases": atlases, "worst_texels": worst_rows[:worst]}
+
+
+def truncation_gap(bake: Bake, capped: Reference, unbounded: Reference) -> dict:
+    """How much light a capped bake loses to its cap, measured on Cycles' side: over the
+    compared texels of every atlas, gap = sum(capped) / sum(unbounded) - 1 of Cycles'
+    luminance (negative: the cap makes it darker), with the 1-sigma standard error from the
+    spread of each reference's per-seed sums. ``texel_seeds[i]`` of both: (K, H, W, 3)
+    float32, K the seeds of that reference."""
+    pix = [tx.pixel[compared_texels(bake.scene, tx)] for tx in bake.texels]
+
+    def sums(ref):  # (K,) float64: luminance summed over the compared texels, per seed
+        return sum((s.reshape(len(s), -1, 3)[:, p].astype(np.float64) @ LUMA).sum(axis=1)
+                   for s, p in zip(ref.texel_seeds, pix))
+
+    c, u = sums(capped), sums(unbounded)
+    mc, mu = float(c.mean()), float(u.mean())
+    ratio = mc / mu if mu > 0 else 1.0
+    rel_var = sum(float(x.var(ddof=1)) / len(x) / m ** 2 for x, m in ((c, mc), (u, mu))
+                  if len(x) > 1 and m > 0)
+    gap = ratio - 1.0
+    return {"bake_bounces": capped.key["bounces"], "reference_bounces": unbounded.key["bounces"],
+            "gap": gap, "gap_stderr": ratio * math.sqrt(rel_var),
+            "texels": int(sum(len(p) for p in pix)), "seeds": len(u),
+            "spp_per_seed": unbounded.key.get("spp_per_seed"),
+            "flagged": abs(gap) > TRUNCATION_FLAG}
 
 
 def _lab(srgb_display: np.ndarray) -> np.ndarray:
@@ -643,24 +763,30 @@ def validate(out_dir: str | Path, report_dir: str | Path | None = None, *, spp: 
         denoised = bool(bake.raw) and all(r is not None for r in bake.raw)
         th = replace(th, rmse=FAIL_RMSE_DENOISED if denoised else FAIL_RMSE)
     key = reference_key(bake, spp, resolution)
-    ref = None
     candidates = [c for c in (reference, report_dir) if c is not None]
-    for cand in candidates:
-        if isinstance(cand, Reference):
-            r = cand
-        else:
-            p = Path(cand)
-            r = Reference.load(p / REFERENCE_FILE if p.is_dir() else p) if p.exists() else None
-        if _key_matches(r, key, cameras):
-            ref = r
-            break
+    ref = _cached_reference(candidates, key, cameras)
     reused = ref is not None
     if ref is None:
         ref = compute_reference(bake, spp=spp, resolution=resolution, threads=threads,
                                 time_budget=time_budget, cameras=cameras, progress=say, t0=t0)
+    cap = bounce_cap(bake.manifest["settings"])
+    unbounded, unbounded_reused = None, False
+    if cap is not None:
+        # a capped bake is judged at its cap; an unbounded reference says what the cap costs.
+        # It only has to give one mean over many texels: fewer seeds, no cameras
+        ukey = reference_key(bake, spp, resolution, UNBOUNDED_BOUNCES)
+        unbounded = _cached_reference(candidates, ukey, False, REFERENCE_UNBOUNDED_FILE)
+        unbounded_reused = unbounded is not None
+        if unbounded is None:
+            unbounded = compute_reference(bake, spp=spp, resolution=resolution, threads=threads,
+                                          cameras=False, progress=say, bounces=UNBOUNDED_BOUNCES,
+                                          seeds=TRUNCATION_SEEDS)
     t_ref = time.perf_counter() - t0
     say("metrics", 0.0)
     texel = texel_metrics(bake, ref, th.alpha)
+    truncation = None
+    if unbounded is not None:
+        truncation = dict(truncation_gap(bake, ref, unbounded), reference_reused=unbounded_reused)
     camera = None
     cam_images = {}
     if cameras:
@@ -689,21 +815,27 @@ def validate(out_dir: str | Path, report_dir: str | Path | None = None, *, spp: 
         warnings.append(f"validation took {elapsed:.0f} s, over the {time_budget:.0f} s budget")
     if ref.key.get("seeds", SEEDS) < SEEDS:
         warnings.append(f"time budget: {ref.key['seeds']} Cycles seeds instead of {SEEDS}")
+    if truncation and truncation["flagged"]:
+        warnings.append(f"truncation gap {truncation['gap']:+.1%}: the bounce cap of {cap} makes "
+                        f"the bake {-truncation['gap']:.1%} darker than unbounded light transport "
+                        f"(Cycles at {cap} vs {UNBOUNDED_BOUNCES} bounces; not judged: the bake "
+                        f"is compared with Cycles at its cap)")
     data = {
         "format": REPORT_FORMAT, "version": 1, "bake": str(out_dir.resolve()),
         "passed": not failures, "failures": failures, "warnings": warnings,
         "thresholds": asdict(th),
         "settings": {"spp": int(spp), "seeds": ref.key.get("seeds"),
                      "spp_per_seed": ref.key.get("spp_per_seed"), "bounces": ref.key["bounces"],
-                     "resolution": int(resolution), "reference_reused": reused},
-        "texel": texel, "camera": camera,
+                     "bake_bounces": cap, "resolution": int(resolution),
+                     "reference_reused": reused},
+        "texel": texel, "camera": camera, "truncation": truncation,
         "timing": {"seconds": round(elapsed, 2), "reference_seconds": round(t_ref, 2),
                    "reference": ref.seconds, "time_budget": time_budget},
     }
     report = Report(not failures, failures, data, report_dir if write else None)
     if write:
         say("report", 0.0)
-        write_report(report, bake, ref, cam_images)
+        write_report(report, bake, ref, cam_images, unbounded)
     say("report", 1.0)
     return report
 
@@ -721,13 +853,17 @@ def _strip(x):
     return x
 
 
-def write_report(report: Report, bake: Bake, ref: Reference, cam_images: dict) -> None:
-    """report.html, report.json, PNGs and the cached reference, into a staged folder."""
+def write_report(report: Report, bake: Bake, ref: Reference, cam_images: dict,
+                 unbounded: Reference | None = None) -> None:
+    """report.html, report.json, PNGs and the cached references (the unbounded one of a capped
+    bake too), into a staged folder."""
     from .io import preview, staged_directory, write_json, write_png
 
     d = report.data
     with staged_directory(report.report_dir) as stage:
         ref.save(stage / REFERENCE_FILE)
+        if unbounded is not None:
+            unbounded.save(stage / REFERENCE_UNBOUNDED_FILE)
         for a in d["texel"]["atlases"]:
             im = a.get("_images")
             if im is None:
@@ -816,13 +952,23 @@ def render_html(d: dict) -> str:
         f"Z-test failures ≤ {th['z_fail']:.2%} (Šidák α = {th['alpha']}, |z| ≤ {tx['z_critical']:.2f} "
         f"over {tx['texels_compared']} texels), mean ΔE2000 ≤ {th['delta_e']:.2f}. "
         f"Cycles: {s['seeds']} seeds × {s['spp_per_seed']} spp per texel, {s['spp']} spp per pixel, "
-        f"{s['bounces']} bounces; bake: {tx['bake_samples']} samples. Time {d['timing']['seconds']:.1f} s"
+        f"{s['bounces']} bounces; bake: {tx['bake_samples']} samples, "
+        f"{'unbounded' if s.get('bake_bounces') is None else 'bounce cap %d' % s['bake_bounces']}. "
+        f"Time {d['timing']['seconds']:.1f} s"
         f"{' (reference reused)' if s['reference_reused'] else ''}.</p>")
     parts.append("<h2>Texel space</h2>")
     parts.append("<p class='small'>Compared texels: valid, not moved by the leak guard, centre inside "
                  "the triangle, fully covered, and more than two texel widths from an emitter. "
                  "Bias = Σbaker/ΣCycles − 1; RMSE corrected for Cycles' own noise, relative to the "
                  "mean; Z = (baker − Cycles)/σ. Luminance.</p>")
+    tr = d.get("truncation")
+    if tr:
+        flag = f" <b>(over {TRUNCATION_FLAG:.0%})</b>" if tr["flagged"] else ""
+        parts.append(f"<p id='truncation'>Truncation gap: {tr['gap']:+.2%} ± {tr['gap_stderr']:.2%}"
+                     f"{flag}: Cycles at the bake's bounce cap of {tr['bake_bounces']} against Cycles "
+                     f"at {tr['reference_bounces']} bounces ({tr['seeds']} seeds × {tr['spp_per_seed']} spp) "
+                     f"over {tr['texels']} texels, i.e. how much darker the bake is because of its "
+                     f"cap. Information, not judged: the bake is compared with Cycles at its cap.</p>")
     for a in tx["atlases"]:
         if a.get("denoised") and "raw" in a:
             parts.append(f"<p class='small'>Atlas {a['index']} is denoised: bias, RMSE and alignment "
@@ -950,6 +1096,11 @@ def run_cli(args, outdir=None) -> int:
         for a in d["texel"]["atlases"]:
             print(f"atlas {a['index']}: bias {a['bias']:+.2%}, RMSE {a['rmse']:.2%}, "
                   f"Z pass {a['z_pass']:.2%} over {a['texels']} texels")
+        tr = d["truncation"]
+        if tr:
+            print(f"truncation gap {tr['gap']:+.2%} ± {tr['gap_stderr']:.2%} (Cycles at "
+                  f"{tr['bake_bounces']} vs {tr['reference_bounces']} bounces; not judged)"
+                  f"{f' -- over {TRUNCATION_FLAG:.0%}' if tr['flagged'] else ''}")
         for c in (d["camera"] or {}).get("cameras", []):
             print(f"camera {c['name']}: mean ΔE2000 {c['delta_e']['mean']:.2f}, "
                   f"FLIP {c['flip']['mean']:.3f}")

@@ -320,9 +320,8 @@ def make_room_door_ajar(out: Path) -> Path:
     return _save(bpy, out)
 
 
-# One of the eight CC0 HDRIs shipped with Blender. city.exr is the only one without negative
-# pixels (courtyard.exr has 9, down to -1.6e-4; forest.exr 826): baker refuses negative
-# environment maps (E-NEGATIVE-ENVMAP) rather than clamp them silently.
+# One of the eight CC0 HDRIs shipped with Blender, the only one without negative pixels (the
+# others bake too, their few negative pixels set to 0 and reported; this one needs no repair).
 HDRI = "city.exr"
 
 
@@ -425,6 +424,158 @@ def make_props_floor(out: Path) -> Path:
     _colour_world(bpy, "black", (0.0, 0.0, 0.0), 0.0)
     _camera(bpy, (0.0, -8.0, 5.0), (0.0, 0.0, 0.0), fov_deg=60.0)
     return _save(bpy, out)
+
+
+# ----------------------------------------------------------------------------- interior scenes
+#
+# Rooms lit mostly or only by indirect light, built as level designers build them: boxes that
+# run into each other (walls 10 cm into the floor and ceiling slabs, partitions into the outer
+# walls), a table whose legs are sunk into the floor. Sealed unless said otherwise. For the
+# camera-view checks against Cycles (tests/test_interiors.py, scripts/check_interiors.py);
+# not committed as files, built where they are used.
+
+
+def _shell(bpy, lo, hi, wall, floor, ceiling, t: float = 0.2, dig: float = 0.1):
+    """A sealed room of six boxes around the interior [lo, hi]: floor and ceiling slabs of
+    thickness t reaching t/2 past the walls, walls of thickness t running ``dig`` into both
+    slabs. Returns {name: object}."""
+    (x0, y0, z0), (x1, y1, z1) = lo, hi
+    e = t / 2
+    return {
+        "floor": _box(bpy, "floor", (x0 - t - e, y0 - t - e, z0 - t), (x1 + t + e, y1 + t + e, z0), floor),
+        "ceiling": _box(bpy, "ceiling", (x0 - t - e, y0 - t - e, z1), (x1 + t + e, y1 + t + e, z1 + t), ceiling),
+        "westWall": _box(bpy, "westWall", (x0 - t, y0 - t, z0 - dig), (x0, y1 + t, z1 + dig), wall),
+        "eastWall": _box(bpy, "eastWall", (x1, y0 - t, z0 - dig), (x1 + t, y1 + t, z1 + dig), wall),
+        "northWall": _box(bpy, "northWall", (x0 - t, y1, z0 - dig), (x1 + t, y1 + t, z1 + dig), wall),
+        "southWall": _box(bpy, "southWall", (x0 - t, y0 - t, z0 - dig), (x1 + t, y0, z1 + dig), wall),
+    }
+
+
+def _table(bpy, name: str, x0, y0, x1, y1, height: float, mat, sink: float = 0.02):
+    """A table: a 4 cm top on four 6 cm legs sunk ``sink`` into the floor (z = 0)."""
+    _box(bpy, f"{name}Top", (x0, y0, height - 0.04), (x1, y1, height), mat)
+    for i, (x, y) in enumerate(((x0 + 0.05, y0 + 0.05), (x1 - 0.11, y0 + 0.05),
+                                (x0 + 0.05, y1 - 0.11), (x1 - 0.11, y1 - 0.11))):
+        _box(bpy, f"{name}Leg.{i}", (x, y, -sink), (x + 0.06, y + 0.06, height - 0.03), mat)
+
+
+def _area_light(bpy, name: str, location, size: float, energy: float, direction=(0, 0, -1)):
+    light = bpy.data.lights.new(name, "AREA")
+    light.shape = "SQUARE"
+    light.size = size
+    light.energy = energy
+    ob = bpy.data.objects.new(name, light)
+    ob.location = location
+    _aim(ob, direction)
+    bpy.context.scene.collection.objects.link(ob)
+    return ob
+
+
+def make_two_rooms(out: Path, opening: str = "door") -> Path:
+    """Two 5 x 5 x 3 m rooms side by side (one sealed shell of overlapping boxes), a 20 cm
+    partition between them running into the outer walls, floor and ceiling. The east room has a
+    1 m square area light (400 W) under its ceiling; the west room gets light only through the
+    partition's opening: a 0.9 x 2.1 m doorway (``opening="door"``) or a 1.6 x 0.5 m interior
+    window 1.1 m up (``"window"``). A table stands in the west room; the camera looks from the
+    west room's corner at the partition. Black world."""
+    import bpy
+
+    _empty_scene(bpy)
+    wall = lambertian(bpy, "wall", (0.8, 0.78, 0.74))
+    floor = lambertian(bpy, "floor", (0.5, 0.36, 0.24))
+    ceiling = lambertian(bpy, "ceiling", (0.85, 0.85, 0.85))
+    wood = lambertian(bpy, "wood", (0.55, 0.4, 0.25))
+    _shell(bpy, (-5.0, -2.5, 0.0), (5.0, 2.5, 3.0), wall, floor, ceiling)
+    t, dig = 0.1, 0.1  # the partition's half thickness; how far it runs into its neighbours
+    if opening == "door":
+        a, b, lo, hi = -0.45, 0.45, 0.0, 2.1
+    elif opening == "window":
+        a, b, lo, hi = -0.8, 0.8, 1.1, 1.6
+    else:
+        raise ValueError(opening)
+    # lintel and sill fill the opening's width exactly: overlapping the partition's pieces
+    # would make coplanar faces, which Cycles renders as black z-fighting stripes
+    _box(bpy, "partitionSouth", (-t, -2.5 - dig, -dig), (t, a, 3.0 + dig), wall)
+    _box(bpy, "partitionNorth", (-t, b, -dig), (t, 2.5 + dig, 3.0 + dig), wall)
+    _box(bpy, "lintel", (-t, a, hi), (t, b, 3.0 + dig), wall)
+    if lo > 0:
+        _box(bpy, "sill", (-t, a, -dig), (t, b, lo), wall)
+    _table(bpy, "table", -3.4, -0.9, -1.8, 0.3, 0.75, wood)
+    _area_light(bpy, "Light", (2.5, 0.0, 2.9), 1.0, 400.0)
+    _colour_world(bpy, "black", (0.0, 0.0, 0.0), 0.0)
+    _camera(bpy, (-4.7, -2.2, 1.7), (0.0, 0.6, 0.9), fov_deg=70.0, res=(320, 240))
+    return _save(bpy, out)
+
+
+def make_window_room(out: Path) -> Path:
+    """A 6 x 5 x 2.8 m room of overlapping boxes with a 2 x 0.6 m window slot in its south
+    wall, 1.2 m up: a low sun (4 W/m^2, 2 degrees) shines in through it onto the floor, and a
+    pale sky (strength 1) fills it; a ground slab outside. A table by the east wall; the camera
+    looks from the window side at the back (north) wall and floor."""
+    import bpy
+
+    _empty_scene(bpy)
+    wall = lambertian(bpy, "wall", (0.75, 0.75, 0.72))
+    floor = lambertian(bpy, "floor", (0.45, 0.42, 0.4))
+    ceiling = lambertian(bpy, "ceiling", (0.85, 0.85, 0.85))
+    wood = lambertian(bpy, "wood", (0.6, 0.42, 0.28))
+    ground = lambertian(bpy, "ground", (0.3, 0.3, 0.28))
+    parts = _shell(bpy, (-3.0, -2.5, 0.0), (3.0, 2.5, 2.8), wall, floor, ceiling)
+    bpy.data.objects.remove(parts["southWall"])
+    x0, x1, z0, z1, dig = -1.0, 1.0, 1.2, 1.8, 0.1
+    _box(bpy, "southWallWest", (-3.2, -2.7, -dig), (x0, -2.5, 2.8 + dig), wall)
+    _box(bpy, "southWallEast", (x1, -2.7, -dig), (3.2, -2.5, 2.8 + dig), wall)
+    _box(bpy, "belowWindow", (x0, -2.7, -dig), (x1, -2.5, z0), wall)  # no coplanar overlaps
+    _box(bpy, "aboveWindow", (x0, -2.7, z1), (x1, -2.5, 2.8 + dig), wall)
+    _box(bpy, "ground", (-15.0, -15.0, -0.4), (15.0, 15.0, -0.2), ground)
+    _table(bpy, "table", 1.4, -0.6, 2.6, 0.8, 0.75, wood)
+    sun = bpy.data.lights.new("Sun", "SUN")
+    sun.energy = 4.0
+    sun.angle = math.radians(2.0)
+    sun_ob = bpy.data.objects.new("Sun", sun)
+    sun_ob.location = (0.0, -6.0, 4.0)
+    _aim(sun_ob, (0.2, 1.0, -0.55))
+    bpy.context.scene.collection.objects.link(sun_ob)
+    _colour_world(bpy, "sky", (0.55, 0.7, 1.0), 1.0)
+    _camera(bpy, (-2.6, -2.2, 1.6), (0.8, 2.5, 0.7), fov_deg=75.0, res=(320, 240))
+    return _save(bpy, out)
+
+
+def make_uplit_room(out: Path) -> Path:
+    """A 6 x 6 x 3 m room of overlapping boxes with a pillar running from floor slab to
+    ceiling slab and a low wall across one corner; lit only by an upward spot light (600 W,
+    70 degree cone) whose light reaches walls and floor by bouncing off the ceiling. A table
+    sunk 2 cm into the floor; black world."""
+    import bpy
+
+    _empty_scene(bpy)
+    wall = lambertian(bpy, "wall", (0.7, 0.72, 0.78))
+    floor = lambertian(bpy, "floor", (0.55, 0.5, 0.42))
+    ceiling = lambertian(bpy, "ceiling", (0.85, 0.85, 0.85))
+    wood = lambertian(bpy, "wood", (0.5, 0.3, 0.2))
+    _shell(bpy, (-3.0, -3.0, 0.0), (3.0, 3.0, 3.0), wall, floor, ceiling)
+    _box(bpy, "pillar", (0.8, 0.8, -0.1), (1.2, 1.2, 3.1), wall)
+    _box(bpy, "lowWall", (-3.1, 1.5, -0.05), (-1.0, 1.65, 1.2), wall)
+    _table(bpy, "table", -1.6, -1.8, -0.2, -0.8, 0.75, wood)
+    spot = bpy.data.lights.new("Uplight", "SPOT")
+    spot.energy = 600.0
+    spot.spot_size = math.radians(70.0)
+    spot.spot_blend = 0.3
+    spot_ob = bpy.data.objects.new("Uplight", spot)
+    spot_ob.location = (0.0, 0.0, 1.0)
+    _aim(spot_ob, (0.0, 0.0, 1.0))
+    bpy.context.scene.collection.objects.link(spot_ob)
+    _colour_world(bpy, "black", (0.0, 0.0, 0.0), 0.0)
+    _camera(bpy, (-2.7, -2.7, 1.7), (1.5, 1.5, 0.8), fov_deg=75.0, res=(320, 240))
+    return _save(bpy, out)
+
+
+INTERIORS = {
+    "two_rooms_door": make_two_rooms,
+    "two_rooms_window": lambda out: make_two_rooms(out, opening="window"),
+    "window_room": make_window_room,
+    "uplit_room": make_uplit_room,
+}
 
 
 SCENES = {

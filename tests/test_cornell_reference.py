@@ -19,6 +19,7 @@ pytest.importorskip("bpy")
 
 import baker  # noqa: E402
 from baker import validate as V  # noqa: E402
+from baker.settings import MAX_BOUNCES  # noqa: E402
 
 from conftest import CORNELL_BLEND  # noqa: E402
 
@@ -35,11 +36,13 @@ def _compare(out, **settings):
     sha = hashlib.sha256(Path(CORNELL_BLEND).read_bytes()).hexdigest()
     assert str(fx["blend_sha256"]) == sha, \
         "blend_files/cornell_box.blend changed: rebuild the fixture (scripts/make_cornell_reference.py)"
-    baker.bake(CORNELL_BLEND, out=out, **settings)
+    # the fixture's Cycles bounce limit: MAX_BOUNCES stands for an unbounded (default) bake
+    cap = None if int(fx["bounces"]) >= MAX_BOUNCES else int(fx["bounces"])
+    baker.bake(CORNELL_BLEND, out=out, **{"bounces": cap, **settings})
     bake = V.load_bake(out)
     assert np.allclose(bake.atlas.uvs, fx["uvs"], atol=1e-6), \
         "the default bake's UVs changed: rebuild the fixture (scripts/make_cornell_reference.py)"
-    assert bake.manifest["settings"]["bounces"] == int(fx["bounces"])
+    assert bake.manifest["settings"]["bounces"] == cap
     seeds = np.repeat(fx["lum"][..., None], 3, axis=-1)  # grey: its luminance is the value
     ref = V.Reference([seeds], {}, {"spp_per_seed": int(fx["spp_per_seed"])})
     return bake, V.texel_metrics(bake, ref)

@@ -7,7 +7,7 @@ from scipy import stats
 
 from baker.envmap import Distribution2D, Environment, direction_to_uv, uv_to_direction
 from baker.errors import InputError
-from baker.scene import World
+from baker.scene import World, validate
 from _scenes import plane_scene
 
 ALPHA = 1e-4
@@ -149,6 +149,70 @@ def test_bad_maps(img, code):
     with pytest.raises(InputError) as e:
         Environment(sc)
     assert e.value.code == code
+
+
+def test_negative_fraction_weighs_pixels_by_solid_angle():
+    """A uniform map's fraction is the pixel's share of the sphere: a pole-row pixel of a
+    2 x 4 map covers (1 - cos 90°) 2 pi / 4 = pi / 2 sr of 4 pi; a value of -a against ones
+    elsewhere gives a (pi / 2) / (4 pi - pi / 2)."""
+    from baker.envmap import negative_fraction
+    img = np.ones((2, 4, 3))
+    assert negative_fraction(img) == 0.0
+    img[0, 1, 2] = -0.5
+    assert negative_fraction(img) == pytest.approx(0.5 * (np.pi / 2) / (4 * np.pi - np.pi / 2))
+    img[:, :, 2] = -1.0  # negatives and no positive power in a channel
+    assert negative_fraction(img) == np.inf
+
+
+def _world_scene(img):
+    return plane_scene(world=World(texture=0), textures=(np.asarray(img, np.float32),))
+
+
+def test_negligible_negatives_are_repaired_by_default_and_reported():
+    from baker.envmap import NEGLIGIBLE_NEGATIVE, clamp_negative_world, negative_fraction
+    img = np.ones((8, 16, 3), np.float32)
+    img[3, 5] = [0.5, -1e-3, 0.5]
+    img[4, 9] = [-2e-4, 0.5, 0.5]
+    frac = negative_fraction(img)
+    assert 0 < frac < NEGLIGIBLE_NEGATIVE
+    sc, note = clamp_negative_world(_world_scene(img))
+    assert note is not None and "2 negative pixel(s)" in note and "lowest -0.001" in note
+    assert f"{frac:.2g} of its power" in note and "repaired by default" in note
+    fixed = sc.textures[0]
+    assert fixed.dtype == np.float32 and fixed.min() == 0.0 and fixed[3, 5, 1] == 0.0
+    np.testing.assert_array_equal(fixed[img >= 0], img[img >= 0])
+    assert clamp_negative_world(sc) == (sc, None)  # nothing left to repair
+    validate(_world_scene(img))  # validation accepts what the repair handles by default
+    assert Environment(_world_scene(img)).image.min() == 0.0  # and the map in use has no negative
+
+
+def test_material_negatives_are_refused_unless_clamp_world():
+    from baker.envmap import clamp_negative_world
+    img = np.ones((8, 16, 3), np.float32)
+    img[2:4, :, 0] = -0.5
+    sc = _world_scene(img)
+    assert clamp_negative_world(sc) == (sc, None)
+    with pytest.raises(InputError) as e:
+        validate(sc)
+    assert e.value.code == "E-NEGATIVE-ENVMAP"
+    msg = e.value.one_line()
+    assert "32 negative pixel(s)" in msg and "of its power" in msg and "--clamp-world" in msg
+    fixed, note = clamp_negative_world(sc, force=True)
+    assert note is not None and "--clamp-world" in note and "32 negative pixel(s)" in note
+    assert validate(fixed).textures[0].min() == 0.0
+
+
+@pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
+def test_non_finite_maps_are_refused_even_with_clamp_world(bad):
+    from baker.envmap import clamp_negative_world
+    img = np.ones((4, 8, 3), np.float32)
+    img[1, 1, 1] = bad
+    img[2, 2, 2] = -1e-6
+    sc, note = clamp_negative_world(_world_scene(img), force=True)
+    assert note is None
+    with pytest.raises(InputError) as e:
+        validate(sc)
+    assert e.value.code == "E-NAN-ENVMAP"
 
 
 def _bake_points(sc, pts, normals, samples=4096, bounces=0):

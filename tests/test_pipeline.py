@@ -226,3 +226,26 @@ def test_furnace_through_the_whole_pipeline():
     z = (m - 2.0) / se
     assert np.abs(z).max() < 5.5, f"worst texel {m[np.abs(z).argmax()]:.3f} (|z| = {np.abs(z).max():.1f})"  # Sidak over 7776 texels
     assert abs(m.mean() - 2.0) < 4 * np.sqrt((se ** 2).sum()) / len(m) + 2e-3
+
+
+def test_default_bake_is_unbounded():
+    """A closed furnace of albedo 0.9 emitting 1 everywhere: every texel is Le / (1 - rho) = 10.
+    The default bake (no --bounces) gets it, within a standard error below 0.2 %; a capped bake
+    gets exactly the bounces it keeps, (1 - rho^(N+1)) / (1 - rho): the cap is the only
+    truncation, so the default's safety cap (settings.MAX_BOUNCES) leaves out rho^1025 ~ 1e-47."""
+    from _scenes import box_inside
+    from baker.settings import MAX_BOUNCES
+
+    rho = 0.9
+    assert rho ** (MAX_BOUNCES + 1) < 1e-3 * 1e-40
+    sc = from_objects([box_inside("box")], [Material("m", (rho,) * 3, emission=(1, 1, 1))])
+    for bounces, spp in ((None, 256), (8, 64), (32, 128)):
+        r = baker.bake(sc, write=False, samples=spp, bounces=bounces, texels_per_unit=6, denoise=False)
+        assert r.manifest["settings"]["bounces"] == bounces
+        f = r.films[0]
+        m, var = f.mean()[:, 0], f.variance_of_mean()[:, 0]
+        se = np.sqrt(var.sum()) / len(m)  # independent texels
+        n = MAX_BOUNCES if bounces is None else bounces
+        expected = (1 - rho ** (n + 1)) / (1 - rho)
+        assert se < 0.002 * expected  # power: a 0.8 % error would show at Z > 4
+        assert abs(m.mean() - expected) < 4 * se, (bounces, m.mean(), expected, se)

@@ -332,3 +332,23 @@ def assert_light_doubled(folder, out, bake_s: float, share: float) -> None:
     a, b = read_exr(folder / "lightmap_00.exr"), read_exr(out / "lightmap_00.exr")
     lit = a > 1e-6
     assert np.allclose(b[lit] / a[lit], 2.0, rtol=1e-3)
+
+
+def test_default_solve_reaches_the_infinite_bounce_answer():
+    """Furnace of albedo 0.9 at default settings (no bounce cap, default tolerance): Jacobi
+    runs until the bounces left are below the tolerance, not until the last bounce is (at
+    albedo 0.9 those differ 10x), so the mean texel is Le / (1 - rho) = 10 within its noise
+    and ~1e-3 (one bounce of 1e-4 would stop 0.1 % short)."""
+    rho, Le = 0.9, 1.0
+    sc = from_objects([box_inside("box")], [Material("glow", (rho,) * 3, emission=(Le,) * 3)])
+    res = baker.bake(sc, write=False, method="radiosity", texels_per_unit=8, samples=16,
+                     denoise=False)
+    assert res.manifest["settings"]["bounces"] is None
+    v = np.concatenate([img.reshape(-1, 3)[tx.pixel[tx.valid]] for img, tx in zip(res.lightmaps, res.texels)])
+    T = res.transport
+    D, G = T.D[0][:, 0].astype(np.float64), T.G[0][:, 0].astype(np.float64)
+    se = np.sqrt(D.var() + G.var() / (1 - rho) ** 2) / np.sqrt(len(D))
+    assert se < 0.01 * Le / (1 - rho)
+    z_within(v[:, 0].mean(), np.hypot(se, 1e-3 * Le / (1 - rho)), Le / (1 - rho))
+    r = res.stats["radiosity"]["residuals"]
+    assert 1e-6 < r[-1] < 1e-4 * 0.15, r[-1]  # stopped on the series' rest, r[-1] / (1 - 0.9)

@@ -214,19 +214,34 @@ bpy.ops.wm.save_as_mainfile(filepath={str(tmp_path / 'evil.blend')!r})
     assert not marker.exists(), "a script embedded in the .blend ran"
 
 
-def test_clamp_world_is_an_opt_in_reported_repair(tmp_path):
+def test_negligible_negative_world_pixels_are_repaired_by_default(tmp_path):
+    """One slightly negative pixel (like those of Blender's own HDRIs): set to 0 without being
+    asked, reported on the terminal and in the manifest's warnings."""
+    import json
     img = np.ones((4, 8, 3), np.float32)
     img[1, 2] = [-0.002, 0.5, 0.5]
     src = scene_with_world(tmp_path, "slightly_negative_envmap.npz", img)
     r = cli("bake", src, "--out", tmp_path / "o", "--samples", "2", "--bounces", "0")
+    assert r.returncode == 0, r.stderr
+    assert "baker: warning:" in r.stderr and "1 negative pixel" in r.stderr
+    assert "lowest -0.002" in r.stderr and "repaired by default" in r.stderr
+    m = json.loads((tmp_path / "o" / "manifest.json").read_text())
+    assert any("1 negative pixel" in w for w in m["warnings"]) and m["settings"]["clamp_world"] is False
+
+
+def test_clamp_world_is_the_opt_in_for_materially_negative_maps(tmp_path):
+    import json
+    img = np.ones((4, 8, 3), np.float32)
+    img[1, 2:6] = [-0.5, 0.5, 0.5]
+    src = scene_with_world(tmp_path, "negative_envmap.npz", img)
+    r = cli("bake", src, "--out", tmp_path / "o", "--samples", "2", "--bounces", "0")
     assert_one_line_error(r, "E-NEGATIVE-ENVMAP")
-    assert "--clamp-world" in r.stderr
+    assert "--clamp-world" in r.stderr and "of its power" in r.stderr
     r = cli("bake", src, "--out", tmp_path / "o", "--samples", "2", "--bounces", "0", "--clamp-world")
     assert r.returncode == 0, r.stderr
-    assert "warning" in r.stderr and "1 negative pixel" in r.stderr
-    import json
+    assert "warning" in r.stderr and "4 negative pixel" in r.stderr
     m = json.loads((tmp_path / "o" / "manifest.json").read_text())
-    assert any("negative" in w for w in m["warnings"]) and m["settings"]["clamp_world"] is True
+    assert any("--clamp-world" in w for w in m["warnings"]) and m["settings"]["clamp_world"] is True
 
 
 @pytest.mark.blender

@@ -82,6 +82,89 @@ def test_alignment_finds_a_one_texel_shift_and_nothing_when_aligned():
     assert max(abs(t) for t in scaled["t"]) < 4
 
 
+def _striped_bake(n_objects=3, h=32, stripe=12, spp_per_seed=8, seed=0):
+    """A synthetic one-atlas bake and its Cycles reference (no files, no bpy): ``n_objects``
+    vertical stripes of ``h`` x ``stripe`` texels, one triangle and one object each, all
+    texels compared, the bake's variance saved (so its variance source reads "bake")."""
+    from types import SimpleNamespace as NS
+
+    truth, noisy = _ramp(h, n_objects * stripe, seed=seed)
+    w = n_objects * stripe
+    n = h * w
+    pixel = np.arange(n)
+    tri = (pixel % w) // stripe
+    tx = NS(pixel=pixel, triangle=tri, height=h, width=w, valid=np.ones(n, bool),
+            moved=np.zeros(n, bool), center_inside=np.ones(n, bool), coverage=np.ones(n),
+            position=np.zeros((n, 3)), world_size=np.full(n, 0.01))
+    scene = NS(objects=[NS(name=f"obj{k}") for k in range(n_objects)],
+               tri_object=np.arange(n_objects), triangle_emission=lambda: np.zeros((n_objects, 3)))
+    grey = lambda img: np.repeat(img[..., None], 3, axis=2).astype(np.float32)  # noqa: E731
+    bake = V.Bake(out_dir=Path("."), manifest={"settings": {"samples": 64}, "stats": {}},
+                  scene=scene, atlas=None, lightmaps=[grey(noisy())], texels=[tx],
+                  variances=[np.full((h, w, 3), 0.02 ** 2, np.float32)], blend=None, raw=[None])
+    seeds = np.stack([grey(noisy()) for _ in range(V.SEEDS)])
+    ref = V.Reference([seeds], {}, {"spp_per_seed": spp_per_seed})
+    return bake, ref
+
+
+def test_alignment_threshold_counts_the_objects_tested():
+    """Sidak over the alignment t-tests: two per object, however long the variance source's
+    name is (three objects, source "bake": 6 tests, not 2 x 4 letters)."""
+    bake, ref = _striped_bake(n_objects=3)
+    d = V.texel_metrics(bake, ref, alpha=0.01)
+    objs = d["atlases"][0]["objects"]
+    assert d["atlases"][0]["variance_source"] == "bake" and len(objs) == 3
+    assert all("t" in st["alignment"] for st in objs.values())
+    assert d["t_critical_alignment"] == pytest.approx(V.sidak_z(0.01, 2 * 3), rel=1e-12)
+    assert d["alignment_tests"] == 6
+    assert d["texels_compared"] == 32 * 36
+    assert d["z_critical"] == pytest.approx(V.sidak_z(0.01, 32 * 36), rel=1e-12)
+
+
+def test_reference_bounce_limit_of_null_missing_and_explicit_manifests():
+    # null: unbounded, Cycles at its maximum; missing: an old manifest, baked at the old default
+    assert V.bounce_cap({"bounces": None}) is None
+    assert V.reference_bounces({"bounces": None}) == V.UNBOUNDED_BOUNCES == 1024
+    assert V.bounce_cap({}) == V.reference_bounces({}) == V.OLD_DEFAULT_BOUNCES == 8
+    for cap in (0, 1, 8, 1023):
+        assert V.bounce_cap({"bounces": cap}) == V.reference_bounces({"bounces": cap}) == cap
+    # a cap at the bake's own path length limit is no cap
+    assert V.bounce_cap({"bounces": 1024}) is None and V.reference_bounces({"bounces": 1024}) == 1024
+
+
+def test_reference_key_has_the_bounce_limit_and_old_keys_stay_valid(tmp_path):
+    from types import SimpleNamespace as NS
+
+    blend = tmp_path / "x.blend"
+    blend.write_bytes(b"blend")
+
+    def key(settings, **kw):
+        bake = NS(blend=blend, atlas=NS(sizes=[(8, 8)]), manifest={"settings": settings})
+        return V.reference_key(bake, 128, 256, **kw)
+
+    assert key({"bounces": None})["bounces"] == 1024
+    assert key({"bounces": 3})["bounces"] == 3
+    # a manifest without "bounces" gets the key the validator always gave it
+    assert key({}) == key({"bounces": 8}) and key({})["bounces"] == 8
+    assert key({"bounces": 3}, bounces=1024) == key({"bounces": None})
+    assert json.loads(json.dumps(key({"bounces": None}))) == key({"bounces": None})
+
+
+def test_truncation_gap_is_the_relative_difference_of_the_means():
+    bake, ref = _striped_bake(n_objects=2)
+    capped = V.Reference([0.36 * ref.texel_seeds[0]], {}, {"bounces": 1, "spp_per_seed": 8})
+    unbounded = V.Reference([ref.texel_seeds[0][:2]], {}, {"bounces": 1024, "spp_per_seed": 8})
+    tr = V.truncation_gap(bake, capped, unbounded)
+    # the capped mean over 4 seeds against the unbounded one over 2 of them
+    want = 0.36 * ref.texel_seeds[0].mean() / ref.texel_seeds[0][:2].mean() - 1
+    assert tr["gap"] == pytest.approx(want, rel=1e-6) and tr["gap"] == pytest.approx(-0.64, abs=0.01)
+    assert tr["flagged"] and tr["seeds"] == 2 and tr["texels"] == 32 * 24
+    assert tr["bake_bounces"] == 1 and tr["reference_bounces"] == 1024
+    assert 0 < tr["gap_stderr"] < 0.01
+    same = V.truncation_gap(bake, unbounded, unbounded)
+    assert same["gap"] == 0 and not same["flagged"]
+
+
 def test_smooth_masked_does_not_mix_objects():
     img = np.zeros((8, 8))
     img[:, 4:] = 10.0
@@ -417,3 +500,78 @@ def test_report_opens_in_headless_chromium(good, tmp_path):
 
     img = np.asarray(Image.open(shot).convert("RGB"), np.float64)
     assert img.std() > 10  # not blank
+
+
+# ----------------------------------------------------------------------------- bounce limits
+
+@pytest.fixture(scope="module")
+def bright_box(tmp_path_factory):
+    """A closed cube (2 m, normals inwards, albedo 0.8) lit by a point light inside, baked with
+    one bounce and unbounded (16 samples, 12 texels/m: 4056 compared texels)."""
+    _needs_bpy()
+    import bmesh
+    import bpy
+
+    import baker
+    from _cycles_ref import add_light, principled, save
+
+    root = tmp_path_factory.mktemp("bounces")
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    bright = principled(bpy, "bright", base=(0.8, 0.8, 0.8))
+    bpy.ops.mesh.primitive_cube_add(size=2.0)
+    box = bpy.context.object
+    box.name = "Box"
+    bm = bmesh.new()
+    bm.from_mesh(box.data)
+    bmesh.ops.reverse_faces(bm, faces=bm.faces)
+    bm.to_mesh(box.data)
+    bm.free()
+    box.data.materials.append(bright)
+    add_light(bpy, "POINT", (0.2, -0.1, 0.3), energy=50.0)
+    world = bpy.data.worlds.new("World")
+    world.use_nodes = True
+    world.node_tree.nodes["Background"].inputs["Color"].default_value = (0, 0, 0, 1)
+    bpy.context.scene.world = world
+    src = save(bpy, root / "box.blend")
+    for name, bounces in (("capped", 1), ("unbounded", None)):
+        baker.bake(src, out=root / name, samples=16, bounces=bounces, texels_per_unit=12,
+                   denoise=False)
+    return root
+
+
+@pytest.mark.blender
+@pytest.mark.cycles
+def test_capped_bake_reports_its_truncation_gap_and_unbounded_none(bright_box):
+    """In a closed box of albedo rho every reflected photon lands on the box again, so the
+    area-mean irradiance of bounce n is rho^n times the direct one: one bounce gets (1 + rho),
+    unbounded 1 / (1 - rho), and the capped bake is 1 - rho^2 = 36 % of the light, a gap of
+    -64 %. It is judged at its own cap (bias ~0, not -64 %)."""
+    rho = 0.8
+    capped = V.validate(bright_box / "capped", spp=16, cameras=False, time_budget=None)
+    d = capped.data
+    tr = d["truncation"]
+    print(json.dumps({"truncation": tr, "bias": d["texel"]["atlases"][0]["bias"]}))
+    assert d["settings"]["bounces"] == 1 and d["settings"]["bake_bounces"] == 1
+    assert abs(d["texel"]["atlases"][0]["bias"]) < 0.02
+    assert tr["bake_bounces"] == 1 and tr["reference_bounces"] == V.UNBOUNDED_BOUNCES
+    assert tr["gap"] == pytest.approx(-rho ** 2, abs=0.02) and tr["flagged"]
+    assert tr["seeds"] == V.TRUNCATION_SEEDS and not tr["reference_reused"]
+    assert any("truncation gap -6" in w for w in d["warnings"]), d["warnings"]
+    assert capped.passed, capped.failures  # information, not a failure
+    folder = capped.report_dir
+    assert (folder / V.REFERENCE_UNBOUNDED_FILE).is_file()
+    assert "id='truncation'" in (folder / "report.html").read_text()
+    assert json.loads((folder / "report.json").read_text())["truncation"]["flagged"] is True
+    # both references are cached, each under its own key
+    again = V.validate(bright_box / "capped", spp=16, cameras=False, time_budget=None)
+    assert again.data["settings"]["reference_reused"] and again.data["truncation"]["reference_reused"]
+    assert again.data["truncation"]["gap"] == pytest.approx(tr["gap"], abs=1e-12)
+
+    free = V.validate(bright_box / "unbounded", spp=16, cameras=False, time_budget=None)
+    d = free.data
+    assert d["truncation"] is None and d["settings"]["bake_bounces"] is None
+    assert d["settings"]["bounces"] == V.UNBOUNDED_BOUNCES
+    assert abs(d["texel"]["atlases"][0]["bias"]) < 0.02
+    assert not any("truncation" in w for w in d["warnings"])
+    assert not (free.report_dir / V.REFERENCE_UNBOUNDED_FILE).exists()
+    assert free.passed, free.failures

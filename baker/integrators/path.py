@@ -7,8 +7,9 @@ cosine-weighted bounce (pdf cos/pi, so the estimate of (1/pi) * integral L cos i
 bounce ray's own finds -- an emissive triangle it hits, the world where it escapes -- are added
 too, and the two strategies are combined by multiple importance sampling (power heuristic).
 Lights that rays cannot hit (points, spots, suns, area lights) are next-event only.
-Russian roulette from ``rr_depth`` on keeps it unbiased; ``bounces`` caps the path length
-(0 = direct light only, as Cycles' Direct pass).
+Russian roulette from ``rr_depth`` on ends paths without bias, so path length is unbounded by
+default (`settings.MAX_BOUNCES`, where roulette has ended every path); ``bounces`` is a
+user's cap (0 = direct light only, as Cycles' Direct pass).
 
 All paths of a chunk advance together; Embree is called on whole arrays.
 """
@@ -30,6 +31,7 @@ from ..film import Film
 from ..lights import LightSampler
 from ..sampling import TexelSampler, power_heuristic, sample_cosine_hemisphere, to_world
 from ..scene import Scene
+from ..settings import MAX_BOUNCES
 from ..shading import Albedo, shading_normal
 
 DIMS_PER_VERTEX = 8  # light select, light uv (2), world uv (2), bounce uv (2), roulette
@@ -45,7 +47,7 @@ class PathSettings:
     min_samples: paths every texel gets before adaptive sampling judges it."""
 
     samples: int = 64
-    bounces: int = 8
+    bounces: int = MAX_BOUNCES  # the path length cap (0: direct light only)
     seed: int = 0
     rr_depth: int = 3
     adaptive_error: float | None = None

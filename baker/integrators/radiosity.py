@@ -38,8 +38,10 @@ these D_ie (B_j in the solve carries albedo x t_j only) and
 
 which is linear in the emitter strengths s_e.
 
-Solvers: Jacobi (t_0 = d; iteration k adds bounce k; at most ``bounces`` iterations, so the
-result matches a path tracer with the same bounce cap), Gauss-Seidel (triangular solves,
+Solvers: Jacobi (t_0 = d; iteration k adds bounce k; it stops when the bounces left, estimated
+as a geometric series from the last two, are below ``tolerance`` of the result -- the
+infinite-bounce answer by default -- or after ``bounces`` iterations where a user caps them, so
+a capped bake matches a path tracer with the same cap), Gauss-Seidel (triangular solves,
 SuperLU) and progressive refinement (shoot the unshot power of the brightest patches first --
 each step shoots the patches holding half the unshot power). Gauss-Seidel and progressive
 solve the whole (infinite-bounce) system to ``tolerance``. Convergence: relative residual
@@ -78,6 +80,7 @@ from ..film import Film
 from ..raster import TexelJitter
 from ..sampling import TexelSampler, power_heuristic, sample_triangle
 from ..shading import interpolate, shading_normal
+from ..settings import MAX_BOUNCES
 from .path import FastPathIntegrator, SurfacePoints
 
 LUMA = np.array([0.2126, 0.7152, 0.0722])
@@ -97,7 +100,7 @@ TRANSPORT_FORMAT = "baker-radiosity-transport"
 @dataclass(frozen=True)
 class RadiositySettings:
     samples: int = 64          # rays (and next-event samples) per texel
-    bounces: int = 8           # Jacobi iterations (0: first bounce only)
+    bounces: int = MAX_BOUNCES  # most Jacobi iterations (0: first bounce only); ends at tolerance
     seed: int = 0
     solver: str = "jacobi"     # jacobi | gauss-seidel | progressive
     tolerance: float = 1e-4    # relative residual at which a solver stops
@@ -121,7 +124,7 @@ class RadiositySettings:
 
     @classmethod
     def from_bake(cls, cfg) -> "RadiositySettings":
-        return cls(samples=int(cfg.samples), bounces=int(cfg.bounces), seed=int(cfg.seed),
+        return cls(samples=int(cfg.samples), bounces=int(cfg.max_bounces), seed=int(cfg.seed),
                    solver=getattr(cfg, "solver", "jacobi"),
                    tolerance=float(getattr(cfg, "tolerance", 1e-4)),
                    memory_limit=float(getattr(cfg, "memory_limit", 2e9)),
@@ -134,8 +137,20 @@ def _norm(x: np.ndarray, area: np.ndarray) -> float:
     return float(area @ np.abs(x @ LUMA))
 
 
+def _series_rest(res: list[float]) -> float:
+    """Jacobi's bounces left out, relative to the solution: res[-1] is the last bounce's relative
+    size, and the bounces after it shrink about geometrically by r = res[-1] / res[-2] (the
+    scene's effective albedo x form factor), so they add up to res[-1] / (1 - r). Stopping on
+    that, not on res[-1] alone, keeps bright closed rooms (r ~ 0.9: a tail 10x the last bounce)
+    within ``tolerance`` of the infinite-bounce answer."""
+    if len(res) < 2 or res[-2] <= 0:
+        return res[-1] if res else 0.0
+    r = min(res[-1] / res[-2], 0.999)
+    return res[-1] / (1.0 - max(r, 0.0))
+
+
 def solve(F, rho: np.ndarray, d: np.ndarray, area: np.ndarray, *, solver: str = "jacobi",
-          bounces: int = 8, tolerance: float = 1e-4) -> tuple[np.ndarray, list[float]]:
+          bounces: int = MAX_BOUNCES, tolerance: float = 1e-4) -> tuple[np.ndarray, list[float]]:
     """Solve t = d + F (rho * t).
 
     F: (P,P) sparse; rho, d: (P,3); area: (P,) weights of the residual norm.
@@ -157,7 +172,7 @@ def solve(F, rho: np.ndarray, d: np.ndarray, area: np.ndarray, *, solver: str = 
             t += step
             step = F @ (rho * step)  # the next bounce = the residual d + F(rho t) - t of t
             res.append(_norm(step, area) / scale(t))
-            if res[-1] < tolerance:
+            if _series_rest(res) < tolerance:
                 break
         return t, res
     if solver == "gauss-seidel":
@@ -941,7 +956,7 @@ class RadiosityIntegrator:
             step_p = tp.patch_mean(gathered / R)
             u_p = u_p + step_p
             res.append(_norm(step_p, tp.area) / max(_norm(u_p, tp.area), 1e-300))
-            if res[-1] < self.cfg.tolerance:
+            if _series_rest(res) < self.cfg.tolerance:
                 break
         vals = d_src + _indirect(g_src, g_p, u_p, tp.source_patch, tp.patch_size)
         return vals[:self.num_texels], res

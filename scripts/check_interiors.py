@@ -1,0 +1,110 @@
+"""Camera-view check of the interior scenes (scripts/make_blend_files.py INTERIORS) against
+converged Cycles: bake each at default settings, render its camera lit by the lightmaps and
+with Cycles' full global illumination, and print the camera-view bias, the mean CIEDE2000 and
+the low-frequency error (blotches). Not a test (minutes per scene on 2 cores); the tests in
+tests/test_interiors.py check the same numbers at lower cost.
+
+    python scripts/check_interiors.py [--spp 1024] [--resolution 320] [--out DIR]
+                                      [--set samples=512 ...] [NAME ...]
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def builders() -> dict:
+    spec = importlib.util.spec_from_file_location("make_blend_files", REPO / "scripts" / "make_blend_files.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod.INTERIORS
+
+
+def camera_metrics(ref: np.ndarray, test: np.ndarray, vs: dict) -> dict:
+    """Camera-view numbers of a lightmapped render against a reference render, both (H, W, 3)
+    float32 scene-linear: bias (mean luminance ratio - 1), mean / p95 CIEDE2000 of the display
+    images, and the low-frequency error: the RMS of (test - ref) after a Gaussian blur of
+    sigma = 1/40 of the image width, relative to the mean luminance (what reads as blotches)."""
+    from scipy.ndimage import gaussian_filter
+
+    from baker.blender.render import display
+    from baker.validate import delta_e_map
+
+    luma = np.array([0.2126, 0.7152, 0.0722])
+    lr, lt = ref.astype(np.float64) @ luma, test.astype(np.float64) @ luma
+    de = delta_e_map(display(ref, vs), display(test, vs))
+    sigma = ref.shape[1] / 40
+    low = gaussian_filter(lt - lr, sigma)
+    return {"bias": float(lt.mean() / lr.mean() - 1), "delta_e": float(de.mean()),
+            "delta_e_p95": float(np.percentile(de, 95)),
+            "low_freq": float(np.sqrt((low ** 2).mean()) / lr.mean())}
+
+
+def check(name: str, blend: Path, out: Path, spp: int, resolution: int, **settings) -> dict:
+    """Bake ``blend`` into out/name with ``settings`` (else defaults) and compare its camera
+    views with Cycles' (cached as out/name_ref_SPP_RES.npz: the reference depends on the scene
+    only)."""
+    import baker
+    from baker.blender.render import display, render_cameras, view_settings
+    from baker.settings import MAX_BOUNCES
+
+    t0 = time.perf_counter()
+    res = baker.bake(blend, out=out / name, **settings)
+    t_bake = time.perf_counter() - t0
+    lm_blend = out / name / "lightmapped.blend"
+    lm = [out / name / a["file"] for a in res.manifest["atlases"]]
+    cache = out / f"{name}_ref_{spp}_{resolution}.npz"
+    t0 = time.perf_counter()
+    if cache.exists():
+        with np.load(cache) as z:
+            ref = {k: z[k] for k in z.files}
+    else:
+        ref = render_cameras(lm_blend, "diffuse", resolution=resolution, samples=spp, seed=7,
+                             bounces=MAX_BOUNCES, denoise=True)
+        np.savez(cache, **ref)
+    t_ref = time.perf_counter() - t0
+    lit = render_cameras(lm_blend, "lightmapped", lightmaps=lm, resolution=resolution, samples=16, seed=7)
+    vs = view_settings(lm_blend)
+    rows = {}
+    from PIL import Image
+
+    tag = "_".join(f"{k}{v}" for k, v in settings.items())
+    for cam, r in ref.items():
+        rows[cam] = camera_metrics(r, lit[cam], vs)
+        pic = np.concatenate([display(r, vs), display(lit[cam], vs)], axis=1)
+        Image.fromarray((np.clip(pic, 0, 1) * 255 + 0.5).astype(np.uint8)).save(
+            out / f"{name}_{cam}{'_' + tag if tag else ''}.png")
+    return {"scene": name, "settings": settings, "bake_s": round(t_bake, 1),
+            "cycles_camera_s": round(t_ref, 1), "cameras": rows}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("names", nargs="*")
+    ap.add_argument("--spp", type=int, default=1024)
+    ap.add_argument("--resolution", type=int, default=320)
+    ap.add_argument("--out", type=Path, default=Path("baked/interiors"))
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="a bake setting (e.g. samples=512), repeatable")
+    args = ap.parse_args()
+    settings = {k: json.loads(v) for k, v in (kv.split("=", 1) for kv in args.set)}
+    scenes = builders()
+    args.out.mkdir(parents=True, exist_ok=True)
+    for name in args.names or scenes:
+        blend = args.out / f"{name}.blend"
+        if not blend.exists():
+            scenes[name](blend)
+        print(json.dumps(check(name, blend, args.out, args.spp, args.resolution, **settings)),
+              flush=True)
+
+
+if __name__ == "__main__":
+    main()
