@@ -4,9 +4,8 @@
 ``blender`` extra (bpy).
 """
 
-__version__ = "0.1.0"
-
 from .errors import BakeError  # noqa: F401
+from .version import __version__  # noqa: F401
 
 
 def bake(source, **settings):

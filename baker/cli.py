@@ -18,10 +18,12 @@ import importlib
 import importlib.util
 
 from .errors import BakeError, Cancelled
+from .progress import CtrlC, Progress
 
 # Modules that add their own subcommands: each has ``add_cli(subparsers)``, whose subparser
-# sets ``run`` (args -> exit status) and may add ``--debug``.
-PLUGIN_COMMANDS = ("baker.validate", "baker.relight")
+# sets ``run`` (args -> exit status) and may add ``--debug``. Every ``baker`` run imports them
+# to build its parser, so they import nothing heavy (numpy, the tracer) at module level.
+PLUGIN_COMMANDS = ("baker.validate_cli", "baker.relight")
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -88,79 +90,12 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
-class _Progress:
-    """A tqdm bar on a terminal; nothing otherwise."""
-
-    def __init__(self, enabled: bool):
-        self.bar = None
-        self.enabled = enabled and sys.stderr.isatty()
-        self.stage = None
-
-    def __call__(self, stage: str, frac: float) -> None:
-        if not self.enabled:
-            return
-        from tqdm import tqdm
-
-        if stage != self.stage:
-            if self.bar is not None:
-                self.bar.close()
-            self.stage = stage
-            self.bar = tqdm(total=1000, desc=f"{stage:>6}", unit="‰", leave=False,
-                            bar_format="{desc} {bar} {percentage:3.0f}% {elapsed}<{remaining}")
-        self.bar.n = int(min(max(frac, 0.0), 1.0) * 1000)
-        self.bar.refresh()
-
-    def close(self):
-        if self.bar is not None:
-            self.bar.close()
-
-
-class _CtrlC:
-    """Ctrl-C while the bake traces asks it to stop after the batches in flight (its cancel
-    callback: it raises Cancelled between batches) instead of raising KeyboardInterrupt into
-    whatever the main thread is doing, which there is waiting on the worker threads' futures
-    (an exception inside that bookkeeping can leave the process unable to exit). In the other
-    stages, or pressed a second time, it interrupts at once."""
-
-    COOPERATIVE = ("bake", "guide")  # stages whose loops poll the cancel callback
-
-    def __init__(self, progress):
-        self.progress, self.stage, self.requested, self.previous = progress, None, False, None
-
-    def __call__(self, stage: str, frac: float) -> None:
-        self.stage = stage
-        self.progress(stage, frac)
-
-    def cancel(self) -> bool:
-        return self.requested
-
-    def _on_sigint(self, signum, frame):
-        if self.requested or self.stage not in self.COOPERATIVE:
-            raise KeyboardInterrupt
-        self.requested = True
-
-    def __enter__(self):
-        import signal
-
-        try:
-            self.previous = signal.signal(signal.SIGINT, self._on_sigint)
-        except ValueError:  # not the main thread: leave Python's handler
-            self.previous = None
-        return self
-
-    def __exit__(self, *exc):
-        import signal
-
-        if self.previous is not None:
-            signal.signal(signal.SIGINT, self.previous)
-
-
 def _bake(args) -> int:
     from .pipeline import bake, bundled_scene
 
     source = args.input if args.input is not None else bundled_scene()
-    progress = _Progress(not args.quiet)
-    ctrl_c = _CtrlC(progress)
+    progress = Progress(not args.quiet)
+    ctrl_c = CtrlC(progress)
     try:
         with ctrl_c:
             result = bake(
@@ -186,7 +121,7 @@ def _bake(args) -> int:
               f"{s['texels']} texels x {s['samples']} samples, {s['rays'] / 1e6:.1f} M rays "
               f"in {s['seconds']:.1f} s -> {result.out_dir}/")
     if getattr(args, "validate", False):
-        from .validate import run_cli
+        from .validate_cli import run_cli
 
         return run_cli(args, outdir=result.out_dir)
     return 0

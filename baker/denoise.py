@@ -180,15 +180,24 @@ def keep_significant(raw: np.ndarray, den: np.ndarray, variance: np.ndarray, fil
     return out
 
 
+def _unlit(image: np.ndarray, filled: np.ndarray) -> np.ndarray:
+    """(H,W) bool: the baked texels of raw image(s) (H,W,3) that no path brought light to
+    (samples are never negative, so a zero mean means every sample was zero)."""
+    return filled & ~(np.nan_to_num(np.asarray(image, np.float64)) > 0).any(-1)
+
+
 def _filtered(image: np.ndarray, filled: np.ndarray, variance: np.ndarray | None,
-              labels: np.ndarray | None = None) -> np.ndarray:
+              labels: np.ndarray | None = None, unlit: np.ndarray | None = None) -> np.ndarray:
     """The baked texels of one dilated image (H,W,3) denoised, blended with the raw bake and
     their energy restored per chart (``labels``: `chart_labels` of ``filled``, if known); 0
-    elsewhere. (H,W,3) float32."""
+    elsewhere and at ``unlit`` (H,W) bool texels (default `_unlit` of ``image``): the filter
+    spreads light across sharp edges, e.g. from a room's floor into the part of the same
+    floor box that sticks out beyond the wall, which nothing lights. (H,W,3) float32."""
     clean = np.maximum(np.nan_to_num(np.asarray(image, np.float32), nan=0.0, posinf=0.0), 0.0)
     den = np.maximum(_oidn(clean), 0.0).astype(np.float64)
     if variance is not None:
         den = keep_significant(clean, blend_by_error(clean, den, variance, filled), variance, filled)
+    den[_unlit(clean, filled) if unlit is None else unlit] = 0.0
     # the filter's loss is mostly systematic (fireflies' share of the light): the whole atlas's
     # sum corrects it first with little noise, then each chart what is left locally
     whole = np.where(filled, 0, -1)
@@ -234,8 +243,9 @@ def denoise_split(direct: np.ndarray, direct_var: np.ndarray, indirect: np.ndarr
 
     filled = np.asarray(filled, bool)
     labels = chart_labels(filled)
-    out = (_filtered(direct, filled, direct_var, labels)
-           + _filtered(indirect, filled, indirect_var, labels))
+    unlit = _unlit(direct, filled) & _unlit(indirect, filled)  # no light at all, not one part
+    out = (_filtered(direct, filled, direct_var, labels, unlit)
+           + _filtered(indirect, filled, indirect_var, labels, unlit))
     if rings:
         out, _ = dilate(out, filled, rings)
     return out

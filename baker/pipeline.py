@@ -16,7 +16,7 @@ from typing import Callable
 
 import numpy as np
 
-from . import __version__
+from .version import __version__
 from .errors import InputError, SettingsError
 from .scene import Scene
 from .settings import MAX_BOUNCES

@@ -1,6 +1,6 @@
 """UV rasteriser: the texels of an atlas, each with its triangle, world position and normals;
 and the leak guard, which moves or invalidates texels whose sample point lies inside
-geometry.
+geometry and marks the parts of each texel's footprint that lie inside or behind it.
 
 Texel coordinates: texel (column x, row y, row 0 at the top) is the square
 ``[x, x+1] x [y, y+1]`` in image coordinates ``(u * W, (1 - v) * H)``; its centre is
@@ -27,6 +27,8 @@ import numpy as np
 from numba import njit
 
 SUB = 4  # coverage supersampling: SUB x SUB points per texel
+CELLS = 4  # footprint visibility: CELLS x CELLS cells per texel footprint (`Texels.visible`)
+FULL_FOOTPRINT = (1 << CELLS * CELLS) - 1
 _BLOCK_PAIRS = 1 << 21  # candidate pairs per block
 _POPCOUNT16 = np.array([bin(i).count("1") for i in range(1 << 16)], np.uint8)
 
@@ -48,6 +50,10 @@ class Texels:
     valid:         (N,) bool False where the leak guard found the texel buried in geometry
     moved:         (N,) bool the leak guard moved the sample point
     world_size:    (N,) float32 approximate world-space edge length of the texel
+    visible:       (N,) uint16 bit ``CELLS * row + column`` set where that cell of the
+                   texel's footprint (a CELLS x CELLS grid over the jitter square) is visible
+                   from its sample point (`leak_guard`); FULL_FOOTPRINT: all of it; 0: only
+                   the sample point itself (`TexelJitter` jitters over the visible cells)
     """
 
     atlas: int
@@ -64,6 +70,7 @@ class Texels:
     valid: np.ndarray
     moved: np.ndarray
     world_size: np.ndarray
+    visible: np.ndarray
 
     def __len__(self) -> int:
         return int(self.pixel.shape[0])
@@ -302,14 +309,15 @@ def rasterize(scene, atlas, index: int) -> Texels:
                   triangle=otri.astype(np.int32), position=pos, normal=nrm, geo_normal=g,
                   bary=ob[:, 1:].astype(np.float32), coverage=cov,
                   center_inside=inside[own], valid=np.ones(n, bool), moved=np.zeros(n, bool),
-                  world_size=ws)
+                  world_size=ws, visible=np.full(n, FULL_FOOTPRINT, np.uint16))
 
 
 def _empty(index, W, H) -> Texels:
     z3 = np.zeros((0, 3), np.float32)
     return Texels(index, W, H, np.zeros(0, np.int64), np.zeros(0, np.int32), z3, z3, z3,
                   np.zeros((0, 2), np.float32), np.zeros(0, np.float32), np.zeros(0, bool),
-                  np.zeros(0, bool), np.zeros(0, bool), np.zeros(0, np.float32))
+                  np.zeros(0, bool), np.zeros(0, bool), np.zeros(0, np.float32),
+                  np.zeros(0, np.uint16))
 
 
 # The texel's footprint: sample points are jittered over the central FOOTPRINT x FOOTPRINT of the
@@ -343,11 +351,31 @@ def sample_points(scene, atlas, texels: Texels, jitter: np.ndarray):
     return pos, nrm, b3[:, 1:].astype(np.float32)
 
 
+def visible_jitter(jitter: np.ndarray, visible: np.ndarray) -> np.ndarray:
+    """Map jitter (M,2) float64 in [0,1)^2 uniformly onto the visible cells of each footprint.
+
+    visible: (M,) uint16 cell masks (`Texels.visible`, nonzero). The visible cells, in bit
+    order, are laid side by side along x: ``jitter[:, 0] * count`` picks the cell and its
+    fraction the x inside it, so stratified jitter stays stratified over the visible part
+    (`TexelJitter` leaves texels with a full footprint alone). Returns (M,2) float64."""
+    jitter = np.asarray(jitter, np.float64)
+    bits = ((visible.astype(np.int64)[:, None] >> np.arange(CELLS * CELLS)) & 1).astype(bool)
+    count = bits.sum(1)
+    u = jitter[:, 0] * count
+    k = np.minimum(u.astype(np.int64), count - 1)
+    cell = np.argmax(bits & (np.cumsum(bits, 1) == (k + 1)[:, None]), axis=1)
+    x = (cell % CELLS + np.clip(u - k, 0.0, 1.0)) / CELLS
+    y = (cell // CELLS + jitter[:, 1]) / CELLS
+    return np.minimum(np.stack([x, y], 1), 1.0 - 2.0 ** -53)
+
+
 class TexelJitter:
     """Jittered sample points on the texels of a scene's atlases, compiled
-    (`kernels.jitter_points`, the same map as `sample_points`); the leak guard's moved points
-    are kept where they are (jittering would put them back inside the geometry). The path
-    tracer's and radiosity's texel points."""
+    (`kernels.jitter_points`, the same map as `sample_points`). Jitter goes over the visible
+    cells of each footprint only (`Texels.visible`, `visible_jitter`): a point inside or
+    behind the geometry a texel runs into would add darkness (or, on the far side of a wall,
+    light) that its visible part does not get. A texel with no visible cell keeps the leak
+    guard's point. The path tracer's and radiosity's texel points."""
 
     def __init__(self, scene, atlas, geo_normals: np.ndarray, extent: float):
         self.atlas = atlas
@@ -373,12 +401,17 @@ class TexelJitter:
         m = len(rows)
         pos, nrm, bary = np.empty((m, 3)), np.empty((m, 3)), np.empty((m, 2))
         pix = texels.pixel[rows].astype(np.int64)  # not texels.x: that is every texel's
+        jitter = np.array(jitter, np.float64).reshape(-1, 2)
+        vis = texels.visible[rows]
+        part = np.flatnonzero((vis != FULL_FOOTPRINT) & (vis != 0))
+        if len(part):
+            jitter[part] = visible_jitter(jitter[part], vis[part])
         jitter_points(pix % texels.width, pix // texels.width, texels.triangle[rows].astype(np.int64),
-                      np.ascontiguousarray(jitter, np.float64), self.corners(texels.atlas),
+                      jitter, self.corners(texels.atlas),
                       self.corner_pos, self.corner_nrm, self.geo, self.extent, pos, nrm, bary)
-        moved = texels.moved[rows]
-        if moved.any():
-            pos[moved] = texels.position[rows[moved]]
+        fixed = vis == 0
+        if fixed.any():
+            pos[fixed] = texels.position[rows[fixed]]
         return pos, nrm, bary
 
 
@@ -404,19 +437,28 @@ def _hemisphere_dirs(k: int) -> np.ndarray:
     return np.stack([r * np.cos(phi), r * np.sin(phi), np.sqrt(1 - r * r)], 1)
 
 
-def leak_guard(scene, accel, texels: Texels) -> Texels:
-    """Move texel sample points out of geometry, or mark them invalid.
+def leak_guard(scene, accel, texels: Texels, atlas=None) -> Texels:
+    """Move texel sample points out of geometry, or mark them invalid, and mark the visible
+    part of each footprint.
 
     1. From each point (lifted off its surface) cast TANGENT_RAYS rays in the tangent plane,
-       tilted slightly up, as long as the texel diagonal. The nearest hit on a *back* face
-       (the ray leaves through a surface from behind: we are inside or behind it) moves the
-       point just past the hit, projected back onto the texel's surface plane (``moved``).
+       tilted slightly up, as long as the texel diagonal. A hit on a *back* face (the ray
+       leaves through a surface from behind: we are inside or behind it) offers a point just
+       past the hit, projected back onto the texel's surface plane. The nearest offer that
+       lies on the texel's own surface (`_on_own_surface`) moves the point (``moved``): past
+       the end of its face the plane holds only air, or another object's face (the room
+       beyond a shared wall, whose light the texel must not take).
     2. From the (moved) point cast HEMISPHERE_RAYS cosine-spread rays; if at least
        INVALID_BACKFACE_FRACTION of them hit back faces, the point is still enclosed
        (``valid`` = False).
-    The rays are made and judged by compiled loops (`_tangent_rays`, `_move_out`,
-    `_hemisphere_rays`, `_back_fraction`) and go to ``accel`` in two batches. Returns a new
-    Texels.
+    3. Texels with geometry within their diagonal, or moved: a segment from the point to
+       each corner of the footprint's CELLS x CELLS cells; a cell whose four corners are all
+       in sight is visible (``visible``). Cells inside a box the texel runs into, or behind
+       a wall it reaches across, are not; a jittered sample there would darken a junction or
+       bring in the far side's light. Needs the lightmap UVs (``atlas``, else
+       ``scene.lightmap_uvs``); without them moved texels keep their one point.
+    The rays are made and judged by compiled loops and go to ``accel`` in four batches.
+    Returns a new Texels.
     """
     N = len(texels)
     if N == 0:
@@ -427,15 +469,22 @@ def leak_guard(scene, accel, texels: Texels) -> Texels:
     t, b = _frames(n)
     gn = np.ascontiguousarray(accel.geo_normals, np.float32)
     eps = accel.epsilon(p).astype(np.float64)
-    # 1. tangent rays
-    org = np.empty((N * TANGENT_RAYS, 3), np.float32)
-    dirs = np.empty((N * TANGENT_RAYS, 3), np.float64)
-    tmax = np.empty(N * TANGENT_RAYS, np.float32)
+    # 1. tangent rays; their offers, kept where they land on the texel's own surface
+    K = TANGENT_RAYS
+    org = np.empty((N * K, 3), np.float32)
+    dirs = np.empty((N * K, 3), np.float64)
+    tmax = np.empty(N * K, np.float32)
     _tangent_rays(p, n, t, b, s, eps, org, dirs, tmax)
     hit, th, _, _ = accel.intersect(org, dirs.astype(np.float32), tmax)
+    offer = np.empty((N * K, 3))
+    ok = np.zeros(N * K, np.bool_)
+    _move_offers(p, n, s, eps, dirs, hit, th, gn, K, offer, ok)
+    r = np.flatnonzero(ok)
+    ok[r] = _on_own_surface(scene, accel, offer[r], n[r // K], eps[r // K],
+                            texels.triangle[r // K])
     newp = p.copy()
     moved = np.zeros(N, np.bool_)
-    _move_out(p, n, s, eps, dirs, hit, th, gn, TANGENT_RAYS, newp, moved)
+    _take_nearest(th, ok, offer, K, newp, moved)
     # 2. enclosure test
     loc = _hemisphere_dirs(HEMISPHERE_RAYS)
     eps2 = accel.epsilon(newp).astype(np.float64)
@@ -445,9 +494,67 @@ def leak_guard(scene, accel, texels: Texels) -> Texels:
     hh, _, _, _ = accel.intersect(org2, dirs2.astype(np.float32))
     frac = np.empty(N)
     _back_fraction(dirs2, hh, gn, HEMISPHERE_RAYS, frac)
-    valid = frac < INVALID_BACKFACE_FRACTION
-    return replace(texels, position=newp.astype(np.float32), moved=texels.moved | moved,
-                   valid=texels.valid & valid)
+    valid = texels.valid & (frac < INVALID_BACKFACE_FRACTION)
+    moved |= texels.moved
+    # 3. the visible part of the footprint, where geometry is near
+    near = (hit.reshape(N, K) >= 0).any(1) | moved
+    visible = np.where(moved, np.uint16(0), texels.visible).astype(np.uint16)
+    uvs = atlas.uvs if atlas is not None else scene.lightmap_uvs
+    rows = np.flatnonzero(near & valid)
+    if uvs is not None and len(rows):
+        visible[rows] = _footprint_cells(scene, accel, texels, uvs, rows, newp[rows], eps2[rows])
+    return replace(texels, position=newp.astype(np.float32), moved=moved, valid=valid,
+                   visible=visible)
+
+
+def _on_own_surface(scene, accel, q, n, eps, tri) -> np.ndarray:
+    """(M,) bool: points q (M,3) lie on a front face of the object of triangle tri (M,), in
+    the plane with unit normal n (M,3): a short ray down through q from just above it hits
+    such a face (eps (M,): the offset distance)."""
+    lift = 2.0 * eps
+    h, _, _, _ = accel.intersect((q + n * lift[:, None]).astype(np.float32), (-n).astype(np.float32),
+                                 (2.0 * lift).astype(np.float32))
+    hs = np.maximum(h, 0)
+    obj = np.asarray(scene.tri_object)
+    same = obj[hs] == obj[np.asarray(tri, np.int64)]
+    coplanar = np.einsum("ij,ij->i", accel.geo_normals[hs].astype(np.float64), n) > 0.999
+    return (h >= 0) & same & coplanar
+
+
+def _footprint_cells(scene, accel, texels, uvs, rows, origin, eps) -> np.ndarray:
+    """(M,) uint16 `Texels.visible` masks of texels ``rows`` (M,) seen from their points
+    origin (M,3) float64: the (CELLS+1)^2 cell corners (mapped into the texel's triangle as
+    the jitter is) each get a segment from the point, both lifted eps (M,) off the surface;
+    a cell is visible when nothing blocks the segments to its four corners."""
+    from .integrators.kernels import jitter_points
+
+    W, H = texels.width, texels.height
+    uv = np.asarray(uvs, np.float64)
+    q = np.ascontiguousarray(np.stack([uv[..., 0] * W, (1.0 - uv[..., 1]) * H], -1))
+    g = np.arange(CELLS + 1) / CELLS
+    gx, gy = np.meshgrid(g, g)
+    grid = np.c_[gx.ravel(), gy.ravel()]  # corner (i, j) at row j * (CELLS + 1) + i
+    C = len(grid)
+    m = len(rows)
+    rr = np.repeat(rows, C)
+    pix = texels.pixel[rr].astype(np.int64)
+    pos, nrm, _ = np.empty((m * C, 3)), np.empty((m * C, 3)), np.empty((m * C, 2))
+    jitter_points(pix % W, pix // W, texels.triangle[rr].astype(np.int64), np.tile(grid, (m, 1)),
+                  q, np.ascontiguousarray(scene.positions[scene.triangles], np.float64),
+                  np.ascontiguousarray(scene.corner_normals, np.float64),
+                  np.ascontiguousarray(accel.geo_normals, np.float64), accel.extent, pos, nrm,
+                  np.empty((m * C, 2)))
+    nn = texels.geo_normal[rr].astype(np.float64)
+    e = np.repeat(eps, C)[:, None]
+    o = np.repeat(origin, C, axis=0) + nn * e
+    d = pos + nn * e - o
+    short = np.einsum("ij,ij->i", d, d) < 1e-18
+    blocked = accel.occluded(o.astype(np.float32), np.where(short[:, None], nn, d).astype(np.float32),
+                             np.where(short, 0.0, 1.0).astype(np.float32))
+    clear = (~blocked | short).reshape(m, CELLS + 1, CELLS + 1)  # [texel, j, i]
+    cell = clear[:, :-1, :-1] & clear[:, :-1, 1:] & clear[:, 1:, :-1] & clear[:, 1:, 1:]
+    bits = (1 << np.arange(CELLS * CELLS)).astype(np.int64)
+    return (cell.reshape(m, -1) * bits).sum(1).astype(np.uint16)
 
 
 @njit(nogil=True, cache=True)
@@ -474,12 +581,11 @@ def _tangent_rays(p, n, t, b, s, eps, org, dirs, tmax):
 
 
 @njit(nogil=True, cache=True)
-def _move_out(p, n, s, eps, dirs, hit, th, gn, k_n, newp, moved):
-    """The nearest back-face hit of each texel's tangent rays moves its point past the hit,
-    back onto the texel's plane (newp[i], moved[i])."""
+def _move_offers(p, n, s, eps, dirs, hit, th, gn, k_n, offer, ok):
+    """Each tangent ray's back-face hit (within s) offers a point past the hit, back on the
+    texel's plane: offer[r], ok[r]."""
     m = p.shape[0]
     for i in range(m):
-        best, kb = np.inf, -1
         for k in range(k_n):
             r = i * k_n + k
             h = hit[r]
@@ -487,20 +593,30 @@ def _move_out(p, n, s, eps, dirs, hit, th, gn, k_n, newp, moved):
                 continue
             if dirs[r, 0] * gn[h, 0] + dirs[r, 1] * gn[h, 1] + dirs[r, 2] * gn[h, 2] <= 0.0:
                 continue
-            if th[r] < best:
-                best, kb = float(th[r]), k
-        if kb < 0:
-            continue
-        moved[i] = True
-        r = i * k_n + kb
-        step = best + max(0.05 * s[i], 4.0 * eps[i])
-        q0 = p[i, 0] + eps[i] * n[i, 0] + dirs[r, 0] * step
-        q1 = p[i, 1] + eps[i] * n[i, 1] + dirs[r, 1] * step
-        q2 = p[i, 2] + eps[i] * n[i, 2] + dirs[r, 2] * step
-        off = (q0 - p[i, 0]) * n[i, 0] + (q1 - p[i, 1]) * n[i, 1] + (q2 - p[i, 2]) * n[i, 2]
-        newp[i, 0] = q0 - n[i, 0] * off
-        newp[i, 1] = q1 - n[i, 1] * off
-        newp[i, 2] = q2 - n[i, 2] * off
+            ok[r] = True
+            step = th[r] + max(0.05 * s[i], 4.0 * eps[i])
+            q0 = p[i, 0] + eps[i] * n[i, 0] + dirs[r, 0] * step
+            q1 = p[i, 1] + eps[i] * n[i, 1] + dirs[r, 1] * step
+            q2 = p[i, 2] + eps[i] * n[i, 2] + dirs[r, 2] * step
+            off = (q0 - p[i, 0]) * n[i, 0] + (q1 - p[i, 1]) * n[i, 1] + (q2 - p[i, 2]) * n[i, 2]
+            offer[r, 0] = q0 - n[i, 0] * off
+            offer[r, 1] = q1 - n[i, 1] * off
+            offer[r, 2] = q2 - n[i, 2] * off
+
+
+@njit(nogil=True, cache=True)
+def _take_nearest(th, ok, offer, k_n, newp, moved):
+    """Each texel takes the offer of its nearest accepted hit (newp[i], moved[i])."""
+    for i in range(newp.shape[0]):
+        best, rb = np.inf, -1
+        for k in range(k_n):
+            r = i * k_n + k
+            if ok[r] and th[r] < best:
+                best, rb = th[r], r
+        if rb >= 0:
+            moved[i] = True
+            for c in range(3):
+                newp[i, c] = offer[rb, c]
 
 
 @njit(nogil=True, cache=True)

@@ -4,7 +4,7 @@ bake, without tracing a ray.
     baker relight OUTDIR --emitter NAME=SCALE [--emitter NAME=SCALE ...] [--out DIR]
 
 Form factors do not depend on the lights, and every first-bounce term is stored per emitter
-(transport.npz, see baker/integrators/radiosity.py), so new strengths are one sparse solve.
+(transport.npz, see baker/integrators/radiosity/), so new strengths are one sparse solve.
 
 - NAME is a name from the manifest's ``emitters`` list (a light, an emissive material, or
   ``World``); SCALE (>= 0) multiplies that emitter's strength *at bake time*: relighting twice
@@ -18,13 +18,14 @@ Form factors do not depend on the lights, and every first-bounce term is stored 
 
 from __future__ import annotations
 
+import math
 import os
 import shutil
 import time
 from pathlib import Path
 
-import numpy as np
-
+# numpy and the transport load inside `relight`: every ``baker`` run imports this module to
+# build its parser (`add_cli`)
 from .errors import InputError, SettingsError
 
 
@@ -36,7 +37,7 @@ def parse_emitters(items: list[str]) -> dict[str, float]:
             scale = float(val)
         except ValueError:
             scale = float("nan")
-        if not sep or not name or not np.isfinite(scale) or scale < 0:
+        if not sep or not name or not math.isfinite(scale) or scale < 0:
             raise SettingsError(f"bad --emitter {it!r}", subject="relight",
                                 fix="use NAME=SCALE with a scale >= 0, e.g. --emitter Light=2",
                                 code="E-RELIGHT-EMITTER")
@@ -48,7 +49,9 @@ def relight(folder, scales: dict[str, float], out=None) -> dict:
     """Re-solve a radiosity bake in ``folder`` for new emitter ``scales`` {name: scale};
     write the result to ``out`` (default: ``folder``, replaced atomically). Returns the new
     manifest."""
-    from .integrators.radiosity import Transport
+    import numpy as np
+
+    from .integrators.radiosity.transport import Transport  # no tracer: no Embree, no xatlas
     from .io import preview, staged_directory, write_exr, write_json, write_png
     from .manifest import load_manifest, resolve_inside
 

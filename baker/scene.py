@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import InputError
+from .mapcheck import check_map
 
 LIGHT_TYPES = ("POINT", "SPOT", "SUN", "AREA")
 AREA_SHAPES = ("SQUARE", "RECTANGLE", "DISK", "ELLIPSE")
@@ -222,8 +223,6 @@ def validate(scene: Scene) -> Scene:
                              code="E-DEGENERATE-MESH")
     for tex_i, tex in enumerate(scene.textures):
         if tex_i == scene.world.texture:
-            from .envmap import check_map
-
             check_map(tex)  # E-BAD-ENVMAP / E-NAN-ENVMAP / E-NEGATIVE-ENVMAP (material), subject "world"
             continue
         if tex.ndim != 3 or tex.shape[2] != 3 or tex.shape[0] < 1 or tex.shape[1] < 1:

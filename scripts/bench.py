@@ -2,6 +2,15 @@
 
     python scripts/bench.py [--scenes cornell,room,courtyard,props] [--methods path,radiosity]
                             [--samples N] [--quick] [--ref-samples N] [--no-cycles] [--json FILE]
+    python scripts/bench.py --checks [--no-cycles] [--json FILE]
+
+``--checks`` measures, instead, the timings that once were asserted in the unit tests (a
+wall-clock limit in a test fails on a loaded machine and passes on a fast one whatever the code
+does, so they are printed measurements here, each against its target): unwrapping the Cornell
+box with a cold chart cache (target 20 s), relighting its default-settings radiosity bake as a
+share of that bake's time (target 5 %; the tests prove instead that relighting traces no ray),
+and validating a 64-sample raw Cornell bake, Cycles reference included (target 180 s; needs bpy,
+skipped with --no-cycles).
 
 For each scene (blend_files/*.blend, built by scripts/make_blend_files.py), in one run:
 
@@ -536,6 +545,76 @@ def table(rows) -> str:
     return "\n".join(out)
 
 
+CHECK_TARGETS = {"unwrap_s": 20.0, "relight_share": 0.05, "validate_s": 180.0}
+
+
+def timing_checks(args) -> dict:
+    """The measurements of ``--checks`` (see the module's docstring), each with its target."""
+    import shutil
+
+    import baker
+    from baker.charts import build_atlas
+    from baker.pipeline import load_scene
+    from baker.relight import relight
+
+    cornell_obj = REPO / "baker" / "data" / "CornellBox-Original.obj"
+    out: dict = {}
+    with tempfile.TemporaryDirectory(prefix="bench_checks_") as tmp:
+        tmp = Path(tmp)
+        # 1. unwrap: xatlas on every object (no cached charts), packing
+        scene = load_scene(cornell_obj)
+        t0 = time.perf_counter()
+        build_atlas(scene, cache_dir=None)
+        out["unwrap_s"] = time.perf_counter() - t0
+        log(f"checks: unwrap {out['unwrap_s']:.2f} s")
+        # 2. relight share: default-settings radiosity bake, then its light doubled (the better
+        # of two relights: the first in a process also pays for imports and the first denoise)
+        cold_cache(tmp / "cache")
+        t0 = time.perf_counter()
+        baker.bake(cornell_obj, out=tmp / "rad", method="radiosity", threads=args.threads)
+        bake_s = time.perf_counter() - t0
+        times = []
+        for _ in range(2):
+            t0 = time.perf_counter()
+            relight(tmp / "rad", {"light": 2.0}, out=tmp / "rad2")
+            times.append(time.perf_counter() - t0)
+        out.update(radiosity_bake_s=bake_s, relight_s=min(times), relight_share=min(times) / bake_s)
+        log(f"checks: radiosity bake {bake_s:.1f} s, relight {min(times):.2f} s")
+        # 3. validate: a raw 64-sample bake of the bundled .blend against Cycles
+        blend = REPO / "blend_files" / "cornell_box.blend"
+        if not args.no_cycles and blend.is_file():
+            try:
+                import bpy  # noqa: F401
+            except ImportError:
+                log("checks: no bpy, validate not measured")
+            else:
+                from baker import validate as V
+
+                with quiet_stdout():
+                    baker.bake(blend, out=tmp / "val", samples=64, denoise=False, threads=args.threads)
+                    t0 = time.perf_counter()
+                    rep = V.validate(tmp / "val", tmp / "report")
+                    out["validate_s"] = time.perf_counter() - t0
+                out["validate_passed"] = bool(rep.passed)
+                log(f"checks: validate {out['validate_s']:.1f} s")
+        shutil.rmtree(tmp / "cache", ignore_errors=True)
+    return out
+
+
+def checks_table(m: dict) -> str:
+    rows = []
+    for key, target in CHECK_TARGETS.items():
+        if key not in m:
+            tgt = f"{100 * target:.0f} %" if key.endswith("share") else f"{target:g} s"
+            rows.append(f"{key:<14} {'-':>10}   target < {tgt:<6} (not measured)")
+            continue
+        v = m[key]
+        val = f"{100 * v:.1f} %" if key.endswith("share") else f"{v:.2f} s"
+        tgt = f"{100 * target:.0f} %" if key.endswith("share") else f"{target:g} s"
+        rows.append(f"{key:<14} {val:>10}   target < {tgt:<6} {'ok' if v < target else 'OVER'}")
+    return "\n".join(rows)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scenes", default=",".join(SCENES),
@@ -555,7 +634,19 @@ def main(argv=None) -> int:
     ap.add_argument("--batch", type=int, default=1 << 16, help="rays per raw EmbreeScene.run")
     ap.add_argument("--pool", type=int, default=1 << 20, help="pre-generated rays per kind")
     ap.add_argument("--json", type=Path, default=None, help="write the numbers here")
+    ap.add_argument("--checks", action="store_true",
+                    help="measure only the timing targets once asserted by the tests "
+                         "(unwrap, relight share, validate) and print them")
     args = ap.parse_args(argv)
+    if args.checks:
+        m = timing_checks(args)
+        if args.json:
+            args.json.parent.mkdir(parents=True, exist_ok=True)
+            args.json.write_text(json.dumps({"checks": m, "targets": CHECK_TARGETS}, indent=1, default=float))
+        print(checks_table(m))
+        print(f"on {os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.1f} (above the CPU "
+              f"count: timings shared the CPUs)")
+        return 0
     keys = [k.strip() for k in args.scenes.split(",") if k.strip()]
     for k in keys:
         if k not in SCENES:

@@ -50,8 +50,8 @@ def camera_metrics(ref: np.ndarray, test: np.ndarray, vs: dict) -> dict:
 
 def check(name: str, blend: Path, out: Path, spp: int, resolution: int, **settings) -> dict:
     """Bake ``blend`` into out/name with ``settings`` (else defaults) and compare its camera
-    views with Cycles' (cached as out/name_ref_SPP_RES.npz: the reference depends on the scene
-    only)."""
+    views with converged Cycles' (cached as out/name_ref_SPP_RES.npz: the reference depends on
+    the scene only), and so Cycles' own render given the bake's time (denoised)."""
     import baker
     from baker.blender.render import display, render_cameras, view_settings
     from baker.settings import MAX_BOUNCES
@@ -72,6 +72,14 @@ def check(name: str, blend: Path, out: Path, spp: int, resolution: int, **settin
         np.savez(cache, **ref)
     t_ref = time.perf_counter() - t0
     lit = render_cameras(lm_blend, "lightmapped", lightmaps=lm, resolution=resolution, samples=16, seed=7)
+    # Cycles given the bake's time (its samples scaled from a timed 16-spp render), denoised
+    t0 = time.perf_counter()
+    render_cameras(lm_blend, "diffuse", resolution=resolution, samples=16, seed=11,
+                   bounces=MAX_BOUNCES, denoise=True)
+    per_spp = (time.perf_counter() - t0) / 16
+    eq_spp = max(1, int(t_bake / per_spp))
+    eq = render_cameras(lm_blend, "diffuse", resolution=resolution, samples=eq_spp, seed=11,
+                        bounces=MAX_BOUNCES, denoise=True)
     vs = view_settings(lm_blend)
     rows = {}
     from PIL import Image
@@ -79,6 +87,7 @@ def check(name: str, blend: Path, out: Path, spp: int, resolution: int, **settin
     tag = "_".join(f"{k}{v}" for k, v in settings.items())
     for cam, r in ref.items():
         rows[cam] = camera_metrics(r, lit[cam], vs)
+        rows[cam]["cycles_equal_time"] = dict(camera_metrics(r, eq[cam], vs), spp=eq_spp)
         pic = np.concatenate([display(r, vs), display(lit[cam], vs)], axis=1)
         Image.fromarray((np.clip(pic, 0, 1) * 255 + 0.5).astype(np.uint8)).save(
             out / f"{name}_{cam}{'_' + tag if tag else ''}.png")

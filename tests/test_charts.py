@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -229,12 +228,12 @@ def test_worker_faults_become_chart_errors(monkeypatch, fault, code):
     scene = _gazebo_objects(2)
     monkeypatch.setattr(charts, "INPROCESS_MAX_TRIANGLES", 0)
     monkeypatch.setattr(charts, "_worker_target", getattr(_meshes, fault))
-    t = time.monotonic()
     with pytest.raises(ChartError) as e:
         build_atlas(scene, workers=2, cache_dir=None, timeout=2.0)
+    # a hung worker is stopped by the timeout (E-XATLAS-TIMEOUT, not the hang's end 60 s later);
+    # how long unwrapping takes is measured by scripts/bench.py --checks
     assert e.value.code == code
     assert e.value.subject.startswith('object "gazebo')
-    assert time.monotonic() - t < 20
 
 
 @pytest.mark.parametrize("tpu", [0.0, -3.0, float("nan"), float("inf"), "x"])

@@ -61,7 +61,7 @@ def test_ctrl_c_while_tracing_asks_the_bake_to_stop_and_elsewhere_interrupts():
     stage, raises KeyboardInterrupt at once. Python's handler is back afterwards."""
     import signal
 
-    from baker.cli import _CtrlC
+    from baker.progress import CtrlC as _CtrlC
 
     seen = []
     before = signal.getsignal(signal.SIGINT)

@@ -9,7 +9,6 @@ passes.
 """
 
 import hashlib
-import time
 from pathlib import Path
 
 import numpy as np
@@ -81,9 +80,7 @@ def test_default_cornell_radiosity_matches_converged_cycles_and_the_path_tracer(
     """Issue 5's acceptance: radiosity (64 rays per texel, denoised) within 1 % bias and 3 %
     RMSE of the converged Cycles bake (measured +0.06 %, 2.4 %; per object -0.1..+0.2 %), and
     within 1 % of the path tracer over the atlas (per object 1.5 %); relighting it."""
-    t0 = time.perf_counter()
     rad, m = _compare(tmp_path / "rad", method="radiosity")
-    bake_s = time.perf_counter() - t0
     a = m["atlases"][0]
     print({k: a[k] for k in ("texels", "bias", "rmse", "raw")})
     assert rad.manifest["settings"]["samples"] == 64 and a["denoised"]
@@ -96,8 +93,8 @@ def test_default_cornell_radiosity_matches_converged_cycles_and_the_path_tracer(
             assert abs(st["bias"]) < 0.015, (name, st["bias"], st["rmse"])
             ratio = st["baker_mean"] / p["objects"][name]["baker_mean"] - 1
             assert abs(ratio) < 0.015, (name, ratio)
-    # relighting: the light doubled doubles every texel (the denoiser is scale-equivariant),
-    # in under 5 % of the bake's time
+    # relighting: the light doubled doubles every texel (the denoiser is scale-equivariant);
+    # its share of the bake's time (issue 5: under 5 %) is measured by scripts/bench.py --checks
     from test_radiosity import assert_light_doubled
 
-    assert_light_doubled(tmp_path / "rad", tmp_path / "rad2", bake_s, share=0.05)
+    assert_light_doubled(tmp_path / "rad", tmp_path / "rad2")

@@ -244,6 +244,7 @@ def test_constant_world_lights_a_plane():
     from conftest import z_within
     sc = plane_scene(world=World(color=(0.5, 1.0, 2.0), strength=1.5))
     m, se = _bake_points(sc, [[0, 0, 0]], [[0, 0, 1]], samples=1024)
+    assert (se[0] < 0.01 * np.array([0.75, 1.5, 3.0])).all(), se[0]  # power guard
     z_within(m[0], se[0] + 1e-9, [0.75, 1.5, 3.0])  # texel = L for an open hemisphere
 
 
@@ -263,4 +264,7 @@ def test_map_world_matches_quadrature(rotation):
     # far from the (10 m) plane, which would hide part of the tilted hemisphere
     m, se = _bake_points(sc, [[500.0, 500.0, 0.01]], [n], samples=8192)
     ref = hemisphere_quadrature(Environment(sc), n)
+    # power guard: a standard error below 1 % (a sampler that lost its importance sampling
+    # would be noisier and must not pass on a looser Z-test)
+    assert (se[0] < 0.01 * ref).all(), se[0] / ref
     z_within(m[0], se[0], ref)

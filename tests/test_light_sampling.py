@@ -40,18 +40,34 @@ def test_rectangle_points_uniform(shape, sx, sy):
     local = (q - [0.1, 0.2, 1.0]) @ rot  # into the light's frame
     assert np.allclose(local[:, 2], 0, atol=1e-9)
     assert uniform_2d_pvalue(local[:, 0] / sx + 0.5, local[:, 1] / sy + 0.5) > ALPHA
+    assert_area_weights(s, q, [0.3, -0.1, 0.0], rot @ [0, 0, -1.0], 10.0)
+
+
+def assert_area_weights(s, q, p, axis, power):
+    """weight = L / pdf for a point picked uniformly on the light (area A): the solid-angle pdf
+    is d^2 / (A cos_l), L = P / (pi A), so weight = P cos_l / (pi d^2) whatever the shape and
+    size -- every sample, not on average -- with wi and dist the point's direction and distance."""
+    v = q - np.asarray(p, float)
+    d = np.linalg.norm(v, axis=1)
+    assert np.allclose(s.dist, d, rtol=1e-9) and np.allclose(s.wi, v / d[:, None], atol=1e-9)
+    cos_l = -(s.wi @ np.asarray(axis, float))
+    assert (cos_l > 0).all()
+    expected = power * cos_l / (np.pi * d * d)
+    for c in range(3):
+        assert np.allclose(s.weight[:, c], expected, rtol=1e-6), (s.weight[:3, c], expected[:3])
 
 
 @pytest.mark.parametrize("shape,sx,sy", [("DISK", 0.6, 0.6), ("ELLIPSE", 0.8, 0.3)])
 def test_ellipse_points_uniform(shape, sx, sy):
     ls = sampler(Light("a", "AREA", (1, 1, 1), 10.0, mat4([0, 0, 1.0]), shape=shape, size=sx, size_y=sy))
-    q, _ = sample(ls, [0.0, 0.0, 0.0])
+    q, s = sample(ls, [0.2, 0.1, 0.0])
     x, y = q[:, 0] / (sx / 2), q[:, 1] / (sy / 2)
     r2 = x * x + y * y
     assert r2.max() <= 1 + 1e-9
     # uniform on an ellipse <=> (r^2, angle) of the unit-disk image uniform
     ang = (np.arctan2(y, x) + np.pi) / (2 * np.pi)
     assert uniform_2d_pvalue(r2, ang) > ALPHA
+    assert_area_weights(s, q, [0.2, 0.1, 0.0], [0, 0, -1.0], 10.0)
 
 
 def test_triangle_points_uniform_and_selection_by_power():

@@ -18,6 +18,15 @@ from conftest import z_within
 P = 1000.0
 
 
+def z_powered(estimate, stderr, expected, rel=0.01):
+    """``z_within`` with a power guard: the standard error (from the estimator's own variance)
+    must be below ``rel`` (1 %) of the expected value, so a change that adds noise cannot make
+    the Z-test looser (it fails here instead; add samples to the test if that is intended)."""
+    se, ex = np.asarray(stderr, float), np.abs(np.asarray(expected, float))
+    assert np.all(se < rel * ex), f"standard error {se} not below {rel:.0%} of {ex}: the Z-test has no power"
+    z_within(estimate, stderr, expected)
+
+
 INTEGRATOR = {"cls": PathIntegrator}
 
 
@@ -61,7 +70,7 @@ def test_soft_point_light_is_a_disk_facing_the_point():
     r = 0.5
     sc = plane_scene([Light("p", "POINT", (1, 1, 1), P, mat4([0, 0, 1.0]), radius=r)])
     m, se = estimate(sc, [[0, 0, 0]], samples=4096)
-    z_within(m[0, 0], se[0, 0], P / (4 * np.pi ** 2 * (1 + r * r)))
+    z_powered(m[0, 0], se[0, 0], P / (4 * np.pi ** 2 * (1 + r * r)))
     assert abs(m[0, 0] - 20.26) < 0.1  # CYCLES_FACTS
 
 
@@ -72,7 +81,7 @@ def test_sphere_light_matches_point_when_above_horizon():
     pts = [[0, 0, 0], [0.4, 0.3, 0]]
     m, se = estimate(sc, pts, samples=4096)
     d = np.linalg.norm(np.array(pts) - [0, 0, 1], axis=1)
-    z_within(m[:, 0], se[:, 0], P / (4 * np.pi ** 2) * (1 / d) / d ** 2)
+    z_powered(m[:, 0], se[:, 0], P / (4 * np.pi ** 2) * (1 / d) / d ** 2)
 
 
 def test_spot_light_cone_and_blend():
@@ -102,7 +111,7 @@ def test_sun_irradiance(angle):
     if angle == 0:
         assert np.isclose(m[0, 0], expected, rtol=1e-6)
     else:  # a cap of half-angle a above the horizon: E = L pi sin^2(a) cos(tilt) = S cos(tilt)
-        z_within(m[0, 0], se[0, 0], expected)
+        z_powered(m[0, 0], se[0, 0], expected)
 
 
 @pytest.mark.parametrize("shape,sx,sy", [("SQUARE", 0.6, 0.6), ("RECTANGLE", 0.8, 0.3),
@@ -126,7 +135,7 @@ def test_area_light_on_axis(shape, sx, sy):
         rmax = a * b / np.sqrt((b * np.cos(t)) ** 2 + (a * np.sin(t)) ** 2)
         F = np.mean(rmax ** 2 / (1 + rmax ** 2))
     L = P / (np.pi * A)
-    z_within(m[0, 0], se[0, 0], L * F)  # texel = E / pi = L F
+    z_powered(m[0, 0], se[0, 0], L * F)  # texel = E / pi = L F
 
 
 def test_area_light_is_one_sided():
@@ -149,7 +158,7 @@ def test_emissive_quad_two_sided(facing, height):
     near = height ** 2 < SOLID_ANGLE_NEAR * 0.5 * (2 * half) ** 2
     assert near == (height < 2)
     m, se = estimate(sc, [[0, 0, 0]], samples=8192)
-    z_within(m[0, 0], se[0, 0], Le * centred_rect_ff(2 * half, 2 * half, height))
+    z_powered(m[0, 0], se[0, 0], Le * centred_rect_ff(2 * half, 2 * half, height))
     assert se[0, 0] < 0.01 * m[0, 0]  # both ways, a few per cent per sample
 
 
@@ -161,7 +170,7 @@ def test_light_selection_power_and_uniform_agree():
     parts = [estimate(plane_scene([l]), [[0.2, 0, 0]], samples=8192) for l in lights]
     total = sum(p[0][0, 0] for p in parts)
     total_se = np.sqrt(sum(p[1][0, 0] ** 2 for p in parts) + se[0, 0] ** 2)
-    z_within(both[0, 0], total_se, total)
+    z_powered(both[0, 0], total_se, total)
     assert np.isclose(LightSampler(sc).pmf.sum(), 1.0)
     uni = LightSampler(sc, strategy="uniform")
     assert np.allclose(uni.pmf, 0.5)
@@ -187,7 +196,7 @@ def test_local_light_selection_agrees_with_selection_by_power():
     pw, se_p = estimate(sc, pts, strategy="power", seed=1, **kw)
     assert (loc > 0).all()
     for c in range(3):
-        z_within(loc[:, c], np.sqrt(se_l[:, c] ** 2 + se_p[:, c] ** 2), pw[:, c])
+        z_powered(loc[:, c], np.sqrt(se_l[:, c] ** 2 + se_p[:, c] ** 2), pw[:, c])
 
 
 def test_first_vertex_samples_every_light_unbiased_and_cleaner(monkeypatch):
@@ -207,12 +216,12 @@ def test_first_vertex_samples_every_light_unbiased_and_cleaner(monkeypatch):
     sc = plane_scene(lights, extra=[glow, blocker],
                      materials=[Material("grey"), Material("e", emission=(8, 8, 8))])
     pts = [[0.2, 0, 0], [-0.1, 0.2, 0], [0.05, 0.05, 0], [0, -0.6, 0.3]]
-    kw = dict(samples=2048, bounces=1)
+    kw = dict(samples=40960, bounces=1)  # the shadowed points need it for a 1 % standard error
     every, se_e = estimate(sc, pts, **kw)
     monkeypatch.setattr(PM, "ALL_LIGHTS_MAX", 0)
     one, se_o = estimate(sc, pts, seed=1, **kw)
     for c in range(3):
-        z_within(every[:, c], np.sqrt(se_e[:, c] ** 2 + se_o[:, c] ** 2), one[:, c])
+        z_powered(every[:, c], np.sqrt(se_e[:, c] ** 2 + se_o[:, c] ** 2), one[:, c])
     assert (se_e[:3, 0] < 0.8 * se_o[:3, 0]).all(), (se_e[:, 0], se_o[:, 0])
 
 
@@ -251,7 +260,7 @@ def test_furnace():
     rng = np.random.default_rng(0)
     pts = np.column_stack([rng.uniform(-0.9, 0.9, 16), rng.uniform(-0.9, 0.9, 16), np.full(16, -1.0)])
     m, se = estimate(sc, pts, samples=1024, bounces=64)
-    z_within(m.mean(), np.sqrt((se ** 2).mean() / se.size), Le / (1 - rho))
+    z_powered(m.mean(), np.sqrt((se ** 2).mean() / se.size), Le / (1 - rho))
     assert np.all(np.abs(m - 2.0) < 6 * se + 1e-9)
 
 
@@ -273,7 +282,7 @@ def test_textured_albedo_at_bounces():
         res.append(estimate(sc, ceil_pts, normals=down, samples=4096, bounces=1))
     # ceiling (facing down) sees an infinite floor of radiance rho * S / pi: texel = rho S / pi
     for (m, se), rho in zip(res, (1.0, 0.5)):
-        z_within(m[0, 0], se[0, 0], rho / np.pi)
+        z_powered(m[0, 0], se[0, 0], rho / np.pi)
 
 
 def test_grazing_shadow_rays_reach_the_emitter():
@@ -296,7 +305,7 @@ def test_grazing_shadow_rays_reach_the_emitter():
     d = np.linalg.norm(v, axis=1)
     w = v / d[:, None]
     ref = Le * (np.maximum(-w[:, 2], 0) * np.abs(w[:, 2]) / d ** 2).sum() * (0.4 / k) ** 2 / np.pi
-    z_within(m[0, 0], se[0, 0] + 1e-3 * ref, ref)
+    z_powered(m[0, 0], se[0, 0] + 1e-3 * ref, ref)
 
 
 def test_light_selection_setting_reaches_the_sampler_and_is_checked(monkeypatch):
@@ -322,7 +331,7 @@ def test_light_selection_setting_reaches_the_sampler_and_is_checked(monkeypatch)
         f = res.films[0]
         means[strategy] = (f.mean()[:, 0].sum(), f.variance_of_mean()[:, 0].sum())
     (a, va), (b, vb) = means["local"], means["uniform"]
-    z_within(a, np.sqrt(va + vb), b)
+    z_powered(a, np.sqrt(va + vb), b)
     assert va < vb  # the point light right above dominates where it is, the area light elsewhere
     with pytest.raises(SettingsError) as e:
         baker.bake(sc, write=False, light_selection="nearest")

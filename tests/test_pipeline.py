@@ -68,21 +68,44 @@ def test_outputs_and_manifest(tmp_path):
 
 
 def test_first_scanline_is_the_top(tmp_path):
-    """A light only over the plane's +y half: the bright texels are where v is large, which
-    must be the first rows of the EXR (v = 1 is row 0)."""
-    sc = from_objects([quad("plane", (0, 0, 0), 1.0)], [Material("grey")],
-                      lights=(Light("sun", "SUN", (1, 1, 1), 1.0, mat4([0, 0, 1])),))
-    res = baker.bake(sc, out=tmp_path / "o", samples=1, bounces=0, texels_per_unit=16)
+    """A sun lights only the half of the plane with the larger v (an unbaked occluder shades the
+    rest, whichever way the chart lies in the atlas). Read back from the EXR, the lit texels are
+    the upper rows (v = 1 is row 0): texel row y, v in [1 - (y+1)/H, 1 - y/H], is file row y."""
+    sun = Light("sun", "SUN", (1, 1, 1), 1.0, mat4([0, 0, 1]))
+    kw = dict(samples=1, bounces=0, texels_per_unit=16, denoise=False)
+    plane = quad("plane", (0, 0, 0), 1.0)
+    probe = baker.bake(from_objects([plane], [Material("grey")], lights=(sun,)), write=False, **kw)
+    uv = probe.atlas.uvs[:2].astype(np.float64)  # (2, 3, 2)
+    xy = np.asarray(plane["positions"], float)[np.asarray(plane["triangles"])][..., :2]
+    # v(x, y) = g . (x, y) + c on the plane (its map is affine there)
+    A = np.column_stack([xy.reshape(-1, 2), np.ones(6)])
+    (gx, gy, c), *_ = np.linalg.lstsq(A, uv[..., 1].reshape(-1), rcond=None)
+    g = np.array([gx, gy]) / np.hypot(gx, gy)
+    t = np.array([-g[1], g[0]])
+    v_mid = c  # v at the plane's centre (0, 0)
+    # the occluder: a 6 x 3 m rectangle at z = 0.5 over the half where v < v_mid
+    corners = [3 * t, -3 * t, -3 * t - 3 * g, 3 * t - 3 * g]
+    occ = dict(name="occluder", positions=[[x, y, 0.5] for x, y in corners],
+               triangles=[[0, 1, 2], [0, 2, 3]], material=[0, 0], bake=False)
+    res = baker.bake(from_objects([plane, occ], [Material("grey")], lights=(sun,)),
+                     out=tmp_path / "o", **kw)
+    assert np.array_equal(res.atlas.uvs[:2], probe.atlas.uvs[:2])  # the same chart
+    img = read_exr(tmp_path / "o" / "lightmap_00.exr")
     tx = res.texels[0]
-    tri = tx.triangle
-    v_of_texel = res.atlas.uvs[tri, :, 1].mean(1)
-    # texel row y covers v in [1 - (y+1)/H, 1 - y/H]
-    uv = res.atlas.uvs[tri]
-    vmin, vmax = uv[..., 1].min(1), uv[..., 1].max(1)
-    row_v = 1.0 - (tx.y + 0.5) / tx.height
-    ok = tx.center_inside
-    assert np.all(row_v[ok] >= vmin[ok] - 1e-6) and np.all(row_v[ok] <= vmax[ok] + 1e-6)
-    assert v_of_texel.size
+    assert img.shape == (tx.height, tx.width, 3)
+    ok = tx.valid & tx.center_inside
+    b = tx.bary.astype(np.float64)
+    v = (res.atlas.uvs[tx.triangle, :, 1] * np.column_stack([1 - b.sum(1), b])).sum(1)  # texel centre
+    assert np.allclose(v[ok], 1.0 - (tx.y[ok] + 0.5) / tx.height, atol=1e-4)  # the convention
+    # the file, row by row: texels more than two texels above v_mid are lit (sun of irradiance
+    # 1 straight down: 1 / pi), those more than two below are dark
+    val = img[tx.y, tx.x, 0]
+    top, bottom = ok & (v > v_mid + 2 / tx.height), ok & (v < v_mid - 2 / tx.height)
+    assert top.sum() > 100 and bottom.sum() > 100
+    assert np.allclose(val[top], 1 / np.pi, rtol=1e-4), val[top].min()
+    assert (val[bottom] == 0).all(), val[bottom].max()
+    # ... so the lit half's rows come first in the file
+    assert tx.y[top].max() < tx.y[bottom].min()
 
 
 def test_deterministic_across_threads(tmp_path):

@@ -6,7 +6,6 @@ A form factor estimated from N rays has variance F (1 - F) / N.
 """
 
 import json
-import time
 
 import numpy as np
 import pytest
@@ -98,8 +97,13 @@ def test_coaxial_disks():
 
 
 def test_reciprocity():
-    """A_i F_ij = A_j F_ji for the two disks' objects and for single texel patches on
-    average (two independent estimates: Z on their difference)."""
+    """A_I F_IJ = A_J F_JI, between the two disks' objects and between blocks of patches: each
+    disk split into its inner disk and outer ring of equal area (r < R / sqrt 2), for the four
+    block pairs across the gap. The two sides are independent estimates (rays from I, rays from
+    J): Z on their difference, with a power guard (standard errors below 1.5 % of A F for the
+    objects, 4 % for the blocks, so a 10 % / 20 % asymmetry shows at Z > 4). A hit assigned to
+    the wrong patch (say the wrong texel row) moves light between the blocks one way only, and
+    breaks it; a form factor of an area-weighted row with cosine rays cannot."""
     r1, r2, h = 0.5, 0.3, 0.8
     sc = from_objects([disk("D1", r1, 0.0, True), disk("D2", r2, h, False)], [Material("g")])
     res = bake(sc, texels_per_unit=40)
@@ -110,11 +114,29 @@ def test_reciprocity():
     f21, n21 = object_ff(res, 1, 0)
     diff = a1 * f12 - a2 * f21
     se = np.hypot(a1 * np.sqrt(f12 * (1 - f12) / n12), a2 * np.sqrt(f21 * (1 - f21) / n21))
+    assert se < 0.015 * a1 * f12, (se, a1 * f12)
     z_within(diff, se, 0.0)
-    # patch level: the matrix A F is symmetric up to noise
-    AF = (T.F.astype(np.float64).multiply(T.area[:, None])).tocsr()
-    asym = abs(AF - AF.T).sum() / AF.sum()
-    assert asym < 2.5, asym  # single-ray entries dominate; the object-level test is the sharp one
+    # blocks of patches: inner disk (2 o) and outer ring (2 o + 1) of object o
+    S = len(T.texel_pixel)
+    src = T.source_patch[:S]
+    pos = np.concatenate([tx.position for tx in res.texels]).astype(np.float64)
+    n_src = np.bincount(src, minlength=T.num_patches)
+    radius = np.bincount(src, np.hypot(pos[:, 0], pos[:, 1]), minlength=T.num_patches) / np.maximum(n_src, 1)
+    block = np.where(po >= 0, 2 * po + (radius >= np.where(po == 0, r1, r2) / np.sqrt(2)), -1)
+    F = T.F.astype(np.float64).tocsr()
+    spp = res.manifest["settings"]["samples"]
+
+    def af(i, j):
+        """A_I F_IJ and its standard error (F_IJ from n_I rays)."""
+        w = T.area * (block == i)
+        f = float(w @ (F @ (block == j).astype(np.float64)) / w.sum())
+        return w.sum() * f, w.sum() * np.sqrt(f * (1 - f) / (n_src[block == i].sum() * spp))
+
+    pairs = [(i, j) for i in (0, 1) for j in (2, 3)]
+    fwd, back = np.array([af(i, j) for i, j in pairs]), np.array([af(j, i) for i, j in pairs])
+    se = np.hypot(fwd[:, 1], back[:, 1])
+    assert (se < 0.04 * fwd[:, 0]).all(), se / fwd[:, 0]
+    z_within(fwd[:, 0] - back[:, 0], se, 0.0)
 
 
 def test_closure_in_a_closed_box():
@@ -199,28 +221,38 @@ def test_patches_of_texel_blocks():
     assert abs(mb / ma - 1) < 0.01
 
 
-def test_relight_double_and_zero(tmp_path):
-    """Doubling one emitter's strength doubles its part of every texel; strength 0 gives the
-    bake of the scene without it; the relit folder has the bake's format."""
+def forbid_ray_queries(monkeypatch) -> None:
+    """Make every ray query (and building the Embree scene) raise: what runs now traces no ray."""
+    from baker.accel import Accel
+
+    def traced(*a, **kw):
+        raise AssertionError("a ray was traced (or an Embree scene built) where none may be")
+
+    for name in ("__init__", "intersect", "occluded"):
+        monkeypatch.setattr(Accel, name, traced)
+
+
+def test_relight_double_and_zero(tmp_path, monkeypatch):
+    """Doubling one emitter's strength doubles its part of every texel, without tracing a ray
+    (ray queries raise during the relight); strength 0 gives the bake of the scene without it;
+    the relit folder has the bake's format. (How long relighting takes against the bake is
+    measured by scripts/bench.py --checks.)"""
     sc = two_lights()
     out = tmp_path / "bake"
-    t0 = time.perf_counter()
     res = baker.bake(sc, out=out, method="radiosity", samples=32, bounces=4, texels_per_unit=16)
-    bake_s = time.perf_counter() - t0
     m = json.loads((out / "manifest.json").read_text())
     assert m["transport"] == "transport.npz" and (out / "transport.npz").is_file()
     assert [e["name"] for e in m["emitters"]] == ["A", "B"]
-    # both doubled: every texel doubles
-    t0 = time.perf_counter()
+    # both doubled: every texel doubles, and no ray is traced for it
+    forbid_ray_queries(monkeypatch)
     relight(out, {"A": 2.0, "B": 2.0}, out=tmp_path / "x2")
-    relight_s = time.perf_counter() - t0
+    monkeypatch.undo()
     from baker.io import read_exr
 
     base = read_exr(out / "lightmap_00.exr")
     x2 = read_exr(tmp_path / "x2" / "lightmap_00.exr")
     lit = base > 1e-6
     assert np.allclose(x2[lit] / base[lit], 2.0, rtol=1e-3)
-    assert relight_s < 0.25 * bake_s  # tiny scene; the Cornell test checks the 5 %
     # A off: the lightmap of B alone
     relight(out, {"A": 0.0}, out=tmp_path / "b_only")
     only_b = from_objects([quad("floor", (0, 0, 0), 1.0), quad("wall", (0, 1, 0.5), 0.5)],
@@ -300,10 +332,8 @@ def test_cornell_radiosity_matches_the_path_tracer(tmp_path):
     cores), so marked with the slow comparisons; also relights it."""
     import dataclasses
 
-    t0 = time.perf_counter()
     rad = baker.bake(CORNELL_OBJ, out=tmp_path / "r", method="radiosity", samples=64, bounces=8,
                      texels_per_unit=24)
-    bake_s = time.perf_counter() - t0
     pt = baker.bake(CORNELL_OBJ, write=False, samples=512, bounces=8, texels_per_unit=24, seed=1)
     assert rad.raw and pt.raw
     rad = dataclasses.replace(rad, lightmaps=rad.raw)
@@ -311,24 +341,16 @@ def test_cornell_radiosity_matches_the_path_tracer(tmp_path):
     assert len(stats) >= 7, stats
     for name, (bias, rmse, n) in stats.items():
         assert abs(bias) < 0.01, f"{name}: bias {bias:+.4f} over {n} texels (rel. RMSE {rmse:.3f})"
-    # a 7 s bake: relighting's fixed costs (denoise, files) make it 5 %; the default-density
-    # bake of tests/test_cornell_reference.py holds the issue's < 5 % (2 %)
-    assert_light_doubled(tmp_path / "r", tmp_path / "r2", bake_s, share=0.1)
+    # relighting (its share of the bake's time: scripts/bench.py --checks)
+    assert_light_doubled(tmp_path / "r", tmp_path / "r2")
 
 
-def assert_light_doubled(folder, out, bake_s: float, share: float) -> None:
+def assert_light_doubled(folder, out) -> None:
     """Relight the radiosity bake in ``folder`` with its "light" doubled into ``out``: every lit
-    texel doubles (to 1e-3), in under ``share`` of the bake's ``bake_s`` seconds (the better of
-    two relights: the first in a process also pays for imports and the first denoiser call)."""
+    texel doubles (to 1e-3). (How long it takes against the bake: scripts/bench.py --checks.)"""
     from baker.io import read_exr
 
-    times = []
-    for _ in range(2):
-        t0 = time.perf_counter()
-        relight(folder, {"light": 2.0}, out=out)
-        times.append(time.perf_counter() - t0)
-    relight_s = min(times)
-    assert relight_s < share * bake_s, (times, bake_s)
+    relight(folder, {"light": 2.0}, out=out)
     a, b = read_exr(folder / "lightmap_00.exr"), read_exr(out / "lightmap_00.exr")
     lit = a > 1e-6
     assert np.allclose(b[lit] / a[lit], 2.0, rtol=1e-3)

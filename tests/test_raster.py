@@ -113,9 +113,17 @@ def test_sample_points_centre_and_jitter(cornell):
     pos, nrm, bary = raster.sample_points(scene, atlas, tx, j)
     assert (bary >= -1e-6).all() and (bary.sum(1) <= 1 + 1e-5).all()
     assert np.allclose(np.linalg.norm(nrm, axis=1), 1, atol=1e-5)
-    # a jittered point stays within about a texel diagonal of the centre
+    # every jittered point lies in the footprint: the central FOOTPRINT x FOOTPRINT of the
+    # texel, so at most half its diagonal, FOOTPRINT / sqrt(2) texels, from the centre (clamping
+    # into the triangle only brings points closer); 2 % for float32 and the charts' slight
+    # anisotropy (world_size is the mean scale of the texel's triangle; measured 1.1 %)
+    reach = raster.FOOTPRINT / np.sqrt(2) * tx.world_size
     d = np.linalg.norm(pos - tx.position, axis=1)
-    assert (d <= 1.5 * tx.world_size * 1.5).mean() > 0.99
+    assert (d <= 1.02 * reach).all(), (d / reach).max()
+    # ... and fills it: the footprint's corners are (almost everywhere) at that distance
+    pos, _, _ = raster.sample_points(scene, atlas, tx, np.zeros((len(tx), 2)))
+    d = np.linalg.norm(pos - tx.position, axis=1)
+    assert (d <= 1.02 * reach).all() and np.median(d / reach) > 0.98
 
 
 def _manual_atlas(uvs, W, H):

@@ -142,24 +142,49 @@ def test_no_light_is_a_warning_and_a_black_lightmap(tmp_path, name):
     assert not read_exr(out / "lightmap_00.exr").any()
 
 
+# `baker bake` in a child whose EXR writer waits 60 s first: the staging folder then stays in
+# place long enough for the test to see it and signal the bake while it writes its outputs
+SLOW_WRITE = """
+import sys, time
+import baker.io
+_write = baker.io.write_exr
+def write_exr(*a, **kw):
+    time.sleep(60)
+    return _write(*a, **kw)
+baker.io.write_exr = write_exr
+from baker.cli import main
+sys.exit(main(sys.argv[1:]))
+"""
+
+
 def start_bake(out, *extra):
-    return subprocess.Popen([sys.executable, "-m", "baker.cli", "bake", str(CORNELL_OBJ), "--out", str(out),
-                             "--samples", "4096", *extra], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+    return subprocess.Popen([sys.executable, "-c", SLOW_WRITE, "bake", str(CORNELL_OBJ), "--out", str(out),
+                             "--samples", "16", *extra], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             text=True)
 
 
 def wait_for_staging(out, proc, timeout=120):
-    t0 = time.time()
-    while time.time() - t0 < timeout:
-        if list(out.parent.glob(f".{out.name}.*.staging")) or proc.poll() is not None:
+    """Poll (every 50 ms, up to ``timeout`` s) until the bake's staging folder
+    ``.<out>.*.staging`` exists, i.e. the bake is under way and writing there; fail if the
+    process ends first or the deadline passes (no fixed sleep: neither too early, before the
+    signal handlers are in place, nor after the bake is done, on a fast machine)."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if list(out.parent.glob(f".{out.name}.*.staging")):
+            assert proc.poll() is None, "the bake ended as its staging folder appeared"
             return
-        time.sleep(0.1)
+        if proc.poll() is not None:
+            _, err = proc.communicate()
+            pytest.fail(f"the bake exited ({proc.returncode}) before making its staging folder: {err[-2000:]}")
+        time.sleep(0.05)
+    proc.kill()
+    pytest.fail(f"no staging folder .{out.name}.*.staging after {timeout} s")
 
 
 def test_ctrl_c_exits_130_and_keeps_output(previous):
     out, before = previous
     p = start_bake(out)
-    time.sleep(4.0)  # well into tracing (compiled kernels load from the cache)
+    wait_for_staging(out, p)
     p.send_signal(signal.SIGINT)
     _, err = p.communicate(timeout=120)
     assert p.returncode == 130, err
@@ -171,10 +196,11 @@ def test_ctrl_c_exits_130_and_keeps_output(previous):
 def test_sigkill_keeps_output_and_next_bake_tidies(previous):
     out, before = previous
     p = start_bake(out)
-    time.sleep(4.0)
+    wait_for_staging(out, p)
     p.kill()
     p.wait(timeout=60)
     assert snapshot(out) == before
+    assert list(out.parent.glob(f".{out.name}.*.staging"))  # killed mid-write: leftovers to tidy
     r = cli("bake", CORNELL_OBJ, "--out", out, "--samples", "1", "--bounces", "0", "--quiet")
     assert r.returncode == 0, r.stderr
     assert not list(out.parent.glob(f".{out.name}.*"))  # the dead bake's leftovers are gone

@@ -8,13 +8,25 @@ from baker import sampling as S
 ALPHA = 1e-4
 
 
-def chi2_pvalue(observed, expected):
+def chi2_pvalue(observed, expected, n):
+    """Pearson's chi-square p-value of ``observed`` bin counts out of ``n`` draws against
+    ``expected`` counts computed from the distribution itself (n x its integral over each bin).
+    The expected counts are never rescaled to the observed total, so a pdf or pmf off by a
+    constant factor fails: what the bins leave out (draws outside them; probability the
+    distribution puts outside them) is one more cell, and a distribution that puts more than
+    n draws into the bins is refused outright. Bins expecting <= 5 draws join that cell."""
+    observed = np.asarray(observed, np.float64).ravel()
+    expected = np.asarray(expected, np.float64).ravel()
+    assert observed.sum() <= n
+    rest = n - expected.sum()
+    assert rest > -1e-6 * n, f"the expected counts add up to {expected.sum():.6g} > n = {n}: pdf too large"
     keep = expected > 5
-    obs = np.append(observed[keep], observed[~keep].sum())
-    exp = np.append(expected[keep], expected[~keep].sum())
-    if exp[-1] == 0:
+    obs = np.append(observed[keep], n - observed[keep].sum())
+    exp = np.append(expected[keep], n - expected[keep].sum())
+    if exp[-1] <= 1e-6 * n and obs[-1] == 0:
         obs, exp = obs[:-1], exp[:-1]
-    return stats.chisquare(obs, exp * obs.sum() / exp.sum()).pvalue
+    exp *= n / exp.sum()  # float rounding only (at most 1e-6 relative, checked above)
+    return stats.chisquare(obs, exp).pvalue
 
 
 def direction_histogram(dirs, n_theta=10, n_phi=20, theta_max=np.pi):
@@ -24,18 +36,21 @@ def direction_histogram(dirs, n_theta=10, n_phi=20, theta_max=np.pi):
     return h, te, pe
 
 
-def expected_counts(pdf_of_dir, te, pe, n, sub=16):
-    """Integrate a solid-angle pdf over each (theta, phi) bin numerically."""
+def expected_counts(pdf_of_dir, te, pe, n, sub=8):
+    """n x the integral of a solid-angle pdf over each (theta, phi) bin: Gauss-Legendre with
+    ``sub`` x ``sub`` nodes per bin (exact to ~1e-12 for smooth pdfs; a midpoint rule is off by
+    ~1e-4, which the unscaled chi-square of 2e5 draws would notice)."""
+    x, w = np.polynomial.legendre.leggauss(sub)
     out = np.zeros((len(te) - 1, len(pe) - 1))
     for i in range(len(te) - 1):
-        t = np.linspace(te[i], te[i + 1], sub + 1)
-        tc = 0.5 * (t[1:] + t[:-1])
+        ht = 0.5 * (te[i + 1] - te[i])
+        tc, wt = te[i] + ht * (x + 1), ht * w
         for j in range(len(pe) - 1):
-            p = np.linspace(pe[j], pe[j + 1], sub + 1)
-            pc = 0.5 * (p[1:] + p[:-1])
+            hp = 0.5 * (pe[j + 1] - pe[j])
+            pc, wp = pe[j] + hp * (x + 1), hp * w
             T, P = np.meshgrid(tc, pc, indexing="ij")
             d = np.stack([np.sin(T) * np.cos(P), np.sin(T) * np.sin(P), np.cos(T)], -1).reshape(-1, 3)
-            dA = (t[1] - t[0]) * (p[1] - p[0]) * np.sin(T).reshape(-1)
+            dA = (wt[:, None] * wp[None, :] * np.sin(T)).reshape(-1)
             out[i, j] = (pdf_of_dir(d) * dA).sum() * n
     return out
 
@@ -47,7 +62,7 @@ def test_cosine_hemisphere_chi2():
     assert np.allclose(np.linalg.norm(d, axis=1), 1)
     h, te, pe = direction_histogram(d)
     exp = expected_counts(lambda x: S.cosine_hemisphere_pdf(x), te, pe, n)
-    assert chi2_pvalue(h.ravel(), exp.ravel()) > ALPHA
+    assert chi2_pvalue(h.ravel(), exp.ravel(), n) > ALPHA
 
 
 def test_uniform_cone_chi2_and_pdf():
@@ -59,7 +74,7 @@ def test_uniform_cone_chi2_and_pdf():
     h, te, pe = direction_histogram(d, n_theta=10, theta_max=0.7)
     pdf = float(S.uniform_cone_pdf(cos_max))
     exp = expected_counts(lambda x: np.where(x[:, 2] >= cos_max, pdf, 0.0), te, pe, n)
-    assert chi2_pvalue(h.ravel(), exp.ravel()) > ALPHA
+    assert chi2_pvalue(h.ravel(), exp.ravel(), n) > ALPHA
 
 
 def test_concentric_disk_uniform_chi2():
@@ -70,7 +85,7 @@ def test_concentric_disk_uniform_chi2():
     assert (r2 <= 1 + 1e-12).all()
     # uniform on the disk <=> r^2 uniform and angle uniform, independent
     h, _, _ = np.histogram2d(r2, np.arctan2(p[:, 1], p[:, 0]), bins=[10, 16], range=[[0, 1], [-np.pi, np.pi]])
-    assert chi2_pvalue(h.ravel(), np.full(h.size, n / h.size)) > ALPHA
+    assert chi2_pvalue(h.ravel(), np.full(h.size, n / h.size), n) > ALPHA
 
 
 def test_triangle_uniform_chi2():
@@ -86,7 +101,7 @@ def test_triangle_uniform_chi2():
     exp = area / area.sum() * n
     m = exp > 0
     assert h[~m].sum() == 0
-    assert chi2_pvalue(h[m], exp[m]) > ALPHA
+    assert chi2_pvalue(h[m], exp[m], n) > ALPHA
 
 
 def test_discrete_selection_chi2():
@@ -96,7 +111,7 @@ def test_discrete_selection_chi2():
     idx = S.sample_discrete(cdf, rng.random(100_000))
     counts = np.bincount(idx, minlength=4)
     assert counts[1] == 0
-    assert chi2_pvalue(counts[pmf > 0].astype(float), pmf[pmf > 0] * 100_000) > ALPHA
+    assert chi2_pvalue(counts[pmf > 0].astype(float), pmf[pmf > 0] * 100_000, 100_000) > ALPHA
 
 
 def test_orthonormal_basis():
@@ -126,7 +141,7 @@ def test_texel_sampler_independent_of_order_and_uniform():
     # each dimension uniform
     for d in range(8):
         h, _ = np.histogram(u[:, d], bins=20, range=(0, 1))
-        assert chi2_pvalue(h.astype(float), np.full(20, len(u) / 20)) > ALPHA
+        assert chi2_pvalue(h.astype(float), np.full(20, len(u) / 20), len(u)) > ALPHA
     # a different seed changes the numbers; dimensions beyond the table still work
     c = S.TexelSampler(keys, 16, 8, seed=4).get(texel, s, 0, 8)
     assert not np.allclose(c, u)

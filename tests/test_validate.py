@@ -327,8 +327,7 @@ def test_good_cornell_bake_passes(good):
             assert abs(st["bias"]) < V.FAIL_BIAS, name
     assert d["camera"]["view_transform"]["view"] == "AgX"
     assert d["camera"]["cameras"][0]["delta_e"]["mean"] < V.FAIL_DELTA_E * 0.8
-    # the acceptance budget: validating the Cornell box at default settings under 3 minutes
-    assert good["seconds"] < 180, good["seconds"]
+    # the time it takes (budget: 3 minutes) is measured by scripts/bench.py --checks, not here
     folder = rep.report_dir
     for f in ("report.html", "report.json", V.REFERENCE_FILE):
         assert (folder / f).is_file()
@@ -401,6 +400,24 @@ def test_scaled_lightmap_fails_on_bias(good):
     for n in judged:
         assert any(f'object "{n}": bias +' in f for f in rep.failures), (n, rep.failures)
     assert rep.data["camera"]["cameras"][0]["delta_e"]["mean"] > V.FAIL_DELTA_E
+
+
+@pytest.mark.blender
+@pytest.mark.cycles
+@pytest.mark.parametrize("scale,fails", [(1.04, True), (1.005, False)])
+def test_small_scale_defects_either_side_of_the_bias_threshold(good, scale, fails):
+    """The bias check's threshold (V.FAIL_BIAS, 2 %) is where it should be: a lightmap 4 % too
+    bright fails on bias, one 0.5 % too bright passes (the good bake's bias is within 0.9 %).
+    The same cached Cycles reference as the x1.3 defect: only the validation itself is paid."""
+    rep = _defect(good, f"scaled_{scale}", lambda im: im * scale)
+    a = rep.data["texel"]["atlases"][0]
+    base = good["report"].data["texel"]["atlases"][0]["bias"]
+    assert a["bias"] == pytest.approx((1 + base) * scale - 1, abs=2e-3)
+    if fails:
+        assert not rep.passed
+        assert any("bias +" in f for f in rep.failures), rep.failures
+    else:
+        assert rep.passed, rep.failures
 
 
 @pytest.mark.blender

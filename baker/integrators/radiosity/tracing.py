@@ -1,421 +1,34 @@
-"""Radiosity for lightmap texels: Monte Carlo form factors, a sparse linear solve, relighting.
-
-Quantities (DESIGN.md's texel convention): a texel stores t = E / pi, the outgoing radiance
-of a Lambertian surface is B = emission + albedo x t, and
-
-    t_i = sum_j F_ij B_j + sky_i + direct_i
-
-where F_ij is the form factor from patch i to patch j (the fraction of i's cosine-weighted
-hemisphere that sees j).
-
-Patches. Every texel of every atlas is a *source*: it shoots ``samples`` rays from points
-jittered in its footprint (the path tracer's points: border texels clamp into their
-triangle, leak-guarded texels keep the guard's point), each ray cosine-distributed about the
-shading normal. Texels the leak guard marked invalid are sources too (they are not written):
-a ray can still reach them -- e.g. the ceiling above a light hung 1 cm below it, which the
-leak guard calls enclosed -- and mapping such hits to a neighbour loses that light. Sources
-are grouped into *patches*: with ``patch_size`` k = 1 a patch is a
-texel; with k > 1 a patch is a k x k block of texels of one atlas, one object and one major
-normal axis, and its form-factor row is the area-weighted average of its texels' rays. A ray
-hit (triangle, barycentrics) on the front of a baked triangle is mapped to texels through the
-lightmap UVs (atlas.uvs at the hit -> image position -> the four texels around it, bilinear
-weights, as an engine samples the lightmap; gutter texels are left out, and a hit with none
-of the four takes the nearest texel within 2.5 texels) and so to their patches. Hits on unbaked geometry, on the
-back of a baked triangle, or far from any texel go to per-(triangle, side) *fallback*
-patches, created as they are found; they shoot rays of their own (uniform points on the
-triangle) in further rounds until no new fallback patch appears.
-
-F_ij = N_ij / N_i (variance F_ij (1 - F_ij) / N_i), stored as scipy CSR, float32.
-
-First bounce, per emitter e (kept separable for relighting): the emission that reaches
-source i directly -- analytic lights, emissive triangles, the world -- is estimated exactly as
-the path tracer's first vertex: `PathIntegrator.direct` (next-event estimation, MIS against
-the cosine ray) restricted to e, plus the cosine ray's own find (an emissive triangle of e, or
-the world where it escapes), MIS-weighted the other way. So emission enters only through
-these D_ie (B_j in the solve carries albedo x t_j only) and
-
-    t = d + F (rho * t),   d_i = sum_e s_e D_ie        (the world is one emitter, "World")
-
-which is linear in the emitter strengths s_e.
-
-Solvers: Jacobi (t_0 = d; iteration k adds bounce k; it stops when the bounces left, estimated
-as a geometric series from the last two, are below ``tolerance`` of the result -- the
-infinite-bounce answer by default -- or after ``bounces`` iterations where a user caps them, so
-a capped bake matches a path tracer with the same cap), Gauss-Seidel (triangular solves,
-SuperLU) and progressive refinement (shoot the unshot power of the brightest patches first --
-each step shoots the patches holding half the unshot power). Gauss-Seidel and progressive
-solve the whole (infinite-bounce) system to ``tolerance``. Convergence: relative residual
-||d + F(rho t) - t|| / ||t|| (area-weighted L1 of luminance) after each iteration, in the
-manifest stats.
-
-Texel values: t_texel = d_texel + g_texel + (u_p - g_p) of its patch (the first indirect
-bounce g is gathered exactly at each ray's hit point, see `_first_pass`; bounces beyond it
-come from the patches), so direct light and the first indirect bounce keep texel resolution
-whatever the patch size.
-
-Memory: the transport's size is estimated before tracing (upper bound: one non-zero per ray,
-8 bytes each, twice while assembling, plus the per-emitter direct terms). Above
-``memory_limit`` a larger patch size is tried (when patch_size is 0, automatic); if none fits,
-the bake is matrix-free: each Jacobi iteration re-traces the same rays (same samples, so the
-same result as the matrix) and gathers the previous iteration's texels; no transport is saved,
-so such a bake cannot be relit (a manifest warning says so).
-
-Relighting (`baker relight`, baker/relight.py): `Transport` holds F, patch albedo and area, the
-per-emitter D (texel resolution), the source -> patch map and the texels' pixels; `Transport.
-texel_values(scales)` re-solves for new strengths without tracing a ray.
-"""
+"""The radiosity bake: trace form factors and first-bounce terms for the texels, solve, and
+keep the transport for relighting (`bake_radiosity`, the pipeline's entry point)."""
 
 from __future__ import annotations
 
-import copy
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np
 import scipy.sparse as sp
 
-from ..errors import Cancelled, SettingsError
-from ..film import Film
-from ..raster import TexelJitter
-from ..sampling import TexelSampler, power_heuristic, sample_triangle
-from ..shading import interpolate, shading_normal
-from ..settings import MAX_BOUNCES
-from .path import FastPathIntegrator, SurfacePoints
+from ...errors import Cancelled
+from ...film import Film
+from ...raster import TexelJitter
+from ...sampling import TexelSampler, power_heuristic, sample_triangle
+from ...shading import interpolate, shading_normal
+from ..path import FastPathIntegrator, SurfacePoints
+from .emitters import build_emitters
+from .settings import RadiositySettings
+from .solver import _norm, _series_rest, solve
+from .transport import Transport, _indirect, texel_image
 
-LUMA = np.array([0.2126, 0.7152, 0.0722])
-SOLVERS = ("jacobi", "gauss-seidel", "progressive")
 DIMS = 16  # jitter (2), then at the source and at the hit: light select + uv (3), world uv (2), cosine ray (2)
 RAYS_PER_CHUNK = 1 << 17
 MAX_FALLBACK_ROUNDS = 8
-MAX_SWEEPS = 1000
 BILINEAR = False  # bilinear hit lookup: smoother, but leaks light across sharp edges (a
 # ceiling next to a light hung just under it measured +0.7 % brighter than nearest)
 NEAREST_TEXEL = 2.5  # texels: a hit pixel with no texel takes the nearest one this close
 PATCH_SIZES = (1, 2, 4, 8, 16)
-TRANSPORT_FILE = "transport.npz"
-TRANSPORT_FORMAT = "baker-radiosity-transport"
 
-
-@dataclass(frozen=True)
-class RadiositySettings:
-    samples: int = 64          # rays (and next-event samples) per texel
-    bounces: int = MAX_BOUNCES  # most Jacobi iterations (0: first bounce only); ends at tolerance
-    seed: int = 0
-    solver: str = "jacobi"     # jacobi | gauss-seidel | progressive
-    tolerance: float = 1e-4    # relative residual at which a solver stops
-    memory_limit: float = 2e9  # bytes for the transport; above it: larger patches, then matrix-free
-    patch_size: int = 0        # texel block side; 0: automatic (1 if it fits)
-
-    def check(self) -> "RadiositySettings":
-        def bad(name, msg, fix):
-            raise SettingsError(msg, subject=name, fix=fix, code="E-SETTINGS")
-
-        if self.solver not in SOLVERS:
-            bad("solver", f"unknown radiosity solver {self.solver!r}", f"use one of {', '.join(SOLVERS)}")
-        if not (np.isfinite(self.tolerance) and self.tolerance > 0):
-            bad("tolerance", f"must be a positive number, got {self.tolerance}", "use e.g. 1e-4")
-        if not (self.memory_limit > 0):
-            bad("memory_limit", f"must be positive, got {self.memory_limit}", "use e.g. 2e9 (bytes)")
-        if int(self.patch_size) < 0 or int(self.patch_size) > 64:
-            bad("patch_size", f"must be between 0 and 64, got {self.patch_size}",
-                "use 0 (automatic) or e.g. 4")
-        return self
-
-    @classmethod
-    def from_bake(cls, cfg) -> "RadiositySettings":
-        return cls(samples=int(cfg.samples), bounces=int(cfg.max_bounces), seed=int(cfg.seed),
-                   solver=getattr(cfg, "solver", "jacobi"),
-                   tolerance=float(getattr(cfg, "tolerance", 1e-4)),
-                   memory_limit=float(getattr(cfg, "memory_limit", 2e9)),
-                   patch_size=int(getattr(cfg, "patch_size", 0))).check()
-
-
-# ============================================================================ solvers
-
-def _norm(x: np.ndarray, area: np.ndarray) -> float:
-    return float(area @ np.abs(x @ LUMA))
-
-
-def _series_rest(res: list[float]) -> float:
-    """Jacobi's bounces left out, relative to the solution: res[-1] is the last bounce's relative
-    size, and the bounces after it shrink about geometrically by r = res[-1] / res[-2] (the
-    scene's effective albedo x form factor), so they add up to res[-1] / (1 - r). Stopping on
-    that, not on res[-1] alone, keeps bright closed rooms (r ~ 0.9: a tail 10x the last bounce)
-    within ``tolerance`` of the infinite-bounce answer."""
-    if len(res) < 2 or res[-2] <= 0:
-        return res[-1] if res else 0.0
-    r = min(res[-1] / res[-2], 0.999)
-    return res[-1] / (1.0 - max(r, 0.0))
-
-
-def solve(F, rho: np.ndarray, d: np.ndarray, area: np.ndarray, *, solver: str = "jacobi",
-          bounces: int = MAX_BOUNCES, tolerance: float = 1e-4) -> tuple[np.ndarray, list[float]]:
-    """Solve t = d + F (rho * t).
-
-    F: (P,P) sparse; rho, d: (P,3); area: (P,) weights of the residual norm.
-    Returns (t (P,3) float64, residuals): residuals[k] is the relative residual of the iterate
-    after iteration k (Jacobi: the relative size of bounce k+1, which iteration k+1 would add).
-    """
-    d = np.asarray(d, np.float64)
-    rho = np.asarray(rho, np.float64)
-    area = np.asarray(area, np.float64)
-    F = sp.csr_matrix(F, dtype=np.float64) if F.dtype != np.float64 else sp.csr_matrix(F)
-    res: list[float] = []
-    if bounces <= 0 or F.nnz == 0 or not d.any():
-        return d.copy(), res
-    scale = lambda t: max(_norm(t, area), 1e-300)  # noqa: E731
-    if solver == "jacobi":
-        t = d.copy()
-        step = F @ (rho * d)  # bounce 1
-        for _ in range(int(bounces)):
-            t += step
-            step = F @ (rho * step)  # the next bounce = the residual d + F(rho t) - t of t
-            res.append(_norm(step, area) / scale(t))
-            if _series_rest(res) < tolerance:
-                break
-        return t, res
-    if solver == "gauss-seidel":
-        from scipy.sparse.linalg import spsolve_triangular
-
-        low = sp.tril(F, 0, format="csr")
-        up = sp.triu(F, 1, format="csr")
-        eye = sp.identity(F.shape[0], format="csr")
-        t = d.copy()
-        lowers = [(eye - low @ sp.diags(rho[:, c])).tocsr() for c in range(3)]
-        for _ in range(MAX_SWEEPS):
-            rhs = d + up @ (rho * t)
-            t = np.column_stack([spsolve_triangular(lowers[c], rhs[:, c], lower=True)
-                                 for c in range(3)])
-            r = d + F @ (rho * t) - t
-            res.append(_norm(r, area) / scale(t))
-            if res[-1] < tolerance:
-                break
-        return t, res
-    if solver == "progressive":
-        Fc = F.tocsc()
-        t = d.copy()
-        unshot = rho * d
-        for _ in range(MAX_SWEEPS * 10):
-            power = area * np.abs(unshot @ LUMA)
-            total = power.sum()
-            if total <= 0:
-                res.append(0.0)
-                break
-            order = np.argsort(-power, kind="stable")
-            k = int(np.searchsorted(np.cumsum(power[order]), 0.5 * total)) + 1
-            shoot = np.sort(order[:k])
-            got = Fc[:, shoot] @ unshot[shoot]
-            t += got
-            unshot[shoot] = 0.0
-            unshot += rho * got
-            res.append(_norm(F @ unshot, area) / scale(t))  # residual d + F(rho t) - t = F unshot
-            if res[-1] < tolerance:
-                break
-        return t, res
-    raise SettingsError(f"unknown radiosity solver {solver!r}", subject="solver",
-                        fix=f"use one of {', '.join(SOLVERS)}", code="E-SETTINGS")
-
-
-# ============================================================================ transport
-
-@dataclass
-class Transport:
-    """What relighting needs (saved as transport.npz beside the lightmaps).
-
-    F:             (P,P) CSR float32 form factors between patches
-    albedo:        (P,3) float32 patch reflectance; area: (P,) float64 patch area (m^2)
-    D:             (E,S,3) float32 first-bounce term of each emitter at each source, at the
-                   strengths of the bake (the world is an emitter)
-    G:             (E,S,3) float32 first indirect bounce of each emitter, gathered at the
-                   sources' ray hits (albedo x first bounce at the hit point)
-    source_patch:  (S,) int64 patch of each source; source_area: (S,) float64 its area
-    texel_atlas, texel_pixel, texel_valid: (N,) atlas, flat pixel and written-or-not (the
-                   leak guard's verdict) of the N texel sources (the first N of the S
-                   sources; the rest are fallback patches)
-    emitters:      [(name, kind)] in D's order; sizes: atlas (width, height); dilate: rings
-    solver, bounces, tolerance: how the bake solved it
-    """
-
-    F: sp.csr_matrix
-    albedo: np.ndarray
-    area: np.ndarray
-    D: np.ndarray
-    G: np.ndarray
-    source_patch: np.ndarray
-    source_area: np.ndarray
-    texel_atlas: np.ndarray
-    texel_pixel: np.ndarray
-    texel_valid: np.ndarray
-    emitters: list
-    sizes: list
-    dilate: int
-    solver: str
-    bounces: int
-    tolerance: float
-    patch_size: int = 1
-    residuals: list = field(default_factory=list)
-
-    @property
-    def num_patches(self) -> int:
-        return int(self.F.shape[0])
-
-    def direct(self, scales: np.ndarray | None = None, which: str = "D") -> np.ndarray:
-        """(S,3) float64 sum_e s_e D_e (or G_e)."""
-        s = np.ones(len(self.emitters)) if scales is None else np.asarray(scales, np.float64)
-        terms = getattr(self, which)
-        out = np.zeros(terms.shape[1:], np.float64)
-        for e in range(len(s)):
-            if s[e] != 0:
-                out += s[e] * terms[e].astype(np.float64)
-        return out
-
-    def patch_mean(self, x: np.ndarray) -> np.ndarray:
-        """(S,3) per source -> (P,3) area-weighted mean per patch."""
-        P = self.num_patches
-        w = np.bincount(self.source_patch, self.source_area, minlength=P)
-        out = np.column_stack([np.bincount(self.source_patch, self.source_area * x[:, c], minlength=P)
-                               for c in range(x.shape[1])])
-        return out / np.where(w > 0, w, 1.0)[:, None]
-
-    def texel_values(self, scales: np.ndarray | None = None) -> tuple[np.ndarray, list[float]]:
-        """Re-solve for emitter strengths ``scales`` (E,) (1 = as baked): (N,3) texel values
-        of the texel sources, and the solver's residuals."""
-        d_src = self.direct(scales)
-        if self.bounces <= 0:
-            return d_src[:len(self.texel_pixel)], []
-        g_src = self.direct(scales, "G")
-        g_p = self.patch_mean(g_src)
-        # indirect light u = g + F (rho u): bounce 1 is g, each Jacobi iteration one more
-        u_p, res = solve(self.F, self.albedo, g_p, self.area, solver=self.solver,
-                         bounces=self.bounces - 1, tolerance=self.tolerance)
-        vals = d_src + _indirect(g_src, g_p, u_p, self.source_patch, self.patch_size)
-        return vals[:len(self.texel_pixel)], res
-
-    def valid_mask(self, atlas: int) -> np.ndarray:
-        """(H, W) bool: the texels of atlas ``atlas`` that the bake wrote."""
-        w, h = self.sizes[atlas]
-        out = np.zeros(h * w, bool)
-        out[self.texel_pixel[(self.texel_atlas == atlas) & self.texel_valid]] = True
-        return out.reshape(h, w)
-
-    def images(self, values: np.ndarray) -> list[np.ndarray]:
-        """(N,3) texel values -> one dilated (H,W,3) float32 image per atlas."""
-        out = []
-        for a, (w, h) in enumerate(self.sizes):
-            m = (self.texel_atlas == a) & self.texel_valid
-            out.append(texel_image(self.texel_pixel[m], values[m], w, h, self.dilate))
-        return out
-
-    # ------------------------------------------------------------------ files
-
-    def save(self, path) -> None:
-        F = self.F.tocsr()
-        np.savez(path, format=np.array(TRANSPORT_FORMAT), version=np.array(1),
-                 F_data=F.data.astype(np.float32), F_indices=F.indices.astype(np.int32),
-                 F_indptr=F.indptr.astype(np.int64), F_shape=np.array(F.shape, np.int64),
-                 albedo=self.albedo.astype(np.float32), area=self.area.astype(np.float64),
-                 D=self.D.astype(np.float32), G=self.G.astype(np.float32), source_patch=self.source_patch.astype(np.int64),
-                 source_area=self.source_area.astype(np.float64),
-                 texel_atlas=self.texel_atlas.astype(np.int32),
-                 texel_pixel=self.texel_pixel.astype(np.int64),
-                 texel_valid=self.texel_valid.astype(bool),
-                 emitter_names=np.array([e[0] for e in self.emitters], dtype=object).astype(str),
-                 emitter_kinds=np.array([e[1] for e in self.emitters], dtype=object).astype(str),
-                 sizes=np.array(self.sizes, np.int64).reshape(-1, 2), dilate=np.array(self.dilate),
-                 solver=np.array(self.solver), bounces=np.array(self.bounces),
-                 tolerance=np.array(self.tolerance), patch_size=np.array(self.patch_size))
-
-    @classmethod
-    def load(cls, path) -> "Transport":
-        from ..errors import InputError
-
-        try:
-            z = np.load(path, allow_pickle=False)
-            if str(z["format"]) != TRANSPORT_FORMAT:
-                raise ValueError("not a baker transport file")
-            F = sp.csr_matrix((z["F_data"], z["F_indices"], z["F_indptr"]), shape=tuple(z["F_shape"]))
-            names = [str(x) for x in z["emitter_names"]]
-            kinds = [str(x) for x in z["emitter_kinds"]]
-            return cls(F=F, albedo=z["albedo"], area=z["area"], D=z["D"], G=z["G"],
-                       source_patch=z["source_patch"], source_area=z["source_area"],
-                       texel_atlas=z["texel_atlas"], texel_pixel=z["texel_pixel"],
-                       texel_valid=z["texel_valid"],
-                       emitters=list(zip(names, kinds)),
-                       sizes=[tuple(map(int, s)) for s in z["sizes"]], dilate=int(z["dilate"]),
-                       solver=str(z["solver"]), bounces=int(z["bounces"]),
-                       tolerance=float(z["tolerance"]), patch_size=int(z["patch_size"]))
-        except FileNotFoundError:
-            raise InputError("no radiosity transport here", subject=f'file "{path}"',
-                             fix="bake with --method radiosity (under the memory limit)",
-                             code="E-NO-TRANSPORT") from None
-        except (KeyError, ValueError, OSError) as e:
-            raise InputError(f"cannot read the transport ({e})", subject=f'file "{path}"',
-                             fix="re-bake with --method radiosity", code="E-BAD-TRANSPORT") from None
-
-
-def texel_image(pixel: np.ndarray, values: np.ndarray, w: int, h: int, rings: int) -> np.ndarray:
-    """Scatter texel values into an (h,w,3) float32 image and dilate the gutters (as the
-    path-traced bake does)."""
-    from ..post import dilate
-
-    img = np.zeros((h * w, 3), np.float32)
-    img[pixel] = values
-    filled = np.zeros(h * w, bool)
-    filled[pixel] = True
-    img, filled = img.reshape(h, w, 3), filled.reshape(h, w)
-    if rings:
-        img, _ = dilate(img, filled, rings)
-    return img
-
-
-# ============================================================================ emitters
-
-@dataclass
-class _Emitter:
-    name: str
-    kind: str          # light | material | world
-    integ: object      # a PathIntegrator view whose direct() sees only this emitter
-    sampler: object    # its LightSampler view (None for the world)
-    material: int = -1
-
-
-def _restricted(lights, mask: np.ndarray):
-    """A view of ``lights`` that selects only the entries in ``mask`` (renormalised pmf)."""
-    r = copy.copy(lights)
-    p = np.where(mask, lights.pmf, 0.0)
-    r.set_pmf(p / p.sum() if p.sum() > 0 else mask / mask.sum())
-    return r
-
-
-def build_emitters(scene, lights, env, integ) -> list[_Emitter]:
-    """One entry per light, per emissive material, and the world (the manifest's order)."""
-    no_lights = copy.copy(lights)
-    no_lights.count = 0
-    black = copy.copy(env)
-    black.black = True
-    out = []
-
-    def view(ls, world):
-        return integ.with_emitters(ls, env if world else black)
-
-    for i in range(lights.num_analytic):
-        mask = np.zeros(lights.count, bool)
-        mask[i] = True
-        ls = _restricted(lights, mask)
-        out.append(_Emitter(lights.names[i], "light", view(ls, False), ls))
-    tri_mat = scene.tri_material[lights.emissive_triangles]
-    for m in np.unique(tri_mat):
-        mask = np.zeros(lights.count, bool)
-        mask[lights.num_analytic + np.flatnonzero(tri_mat == m)] = True
-        ls = _restricted(lights, mask)
-        out.append(_Emitter(scene.materials[int(m)].name, "material", view(ls, False), ls, int(m)))
-    if not env.black:
-        out.append(_Emitter("World", "world", view(no_lights, True), None))
-    return out
-
-
-# ============================================================================ the bake
 
 @dataclass
 class RadiosityResult:
@@ -585,7 +198,7 @@ class RadiosityIntegrator:
 
     def _cosine(self, pts: SurfacePoints, u: np.ndarray):
         """Cosine rays at u (M,2) from ``pts``, traced: (wi, above, tri, t, bary)."""
-        from .kernels import bounce_rays
+        from ..kernels import bounce_rays
 
         m = len(u)
         uu = np.zeros((m, 7))
@@ -960,14 +573,6 @@ class RadiosityIntegrator:
                 break
         vals = d_src + _indirect(g_src, g_p, u_p, tp.source_patch, tp.patch_size)
         return vals[:self.num_texels], res
-
-
-def _indirect(g_src, g_p, u_p, source_patch, k):
-    """Indirect light per source: the texel's own first indirect bounce plus the rest from its
-    patch, whatever the patch size k. (Taking a k x k block's whole indirect, u_p, is k^2 times
-    less noisy but measured 6-9 % bright on the Cornell box with k = 4: the block next to the
-    light averages over the light's 1 cm gap.)"""
-    return g_src + (u_p - g_p)[source_patch]
 
 
 def _tri_areas(scene) -> np.ndarray:
