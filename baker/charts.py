@@ -54,6 +54,7 @@ import numpy as np
 import xatlas
 
 from .errors import ChartError, InputError, SettingsError
+from .scene import triangle_areas
 
 FORMAT = 2  # bump when the cached chart format or the unwrap policy changes
 INPROCESS_MAX_TRIANGLES = 0  # objects up to this size unwrap in-process (0: every one in a worker)
@@ -61,8 +62,9 @@ MAX_TEXELS = 2 ** 28
 MAX_ATLASES = 64
 UNWRAP_RESOLUTION = 2048  # per-object unwrap packs at ~this size so chart snapping is negligible
 # ... but never finer than this many unwrap texels per lightmap texel: xatlas' cost grows with
-# the pixels it packs (20 ms for a 12-triangle box at 2048), so small objects were oversampled
-# up to 300 times (a floor of 120 props spent 2.3 s unwrapping); 1/128 of a texel is exact enough
+# the pixels it packs (20 ms for a 12-triangle box at 2048), and at their own density small
+# objects would be packed up to 300 times finer than the lightmap needs (a floor of 120 props
+# would spend seconds unwrapping); 1/128 of a texel is exact enough
 UNWRAP_OVERSAMPLE = 128
 UNWRAP_TPU = "unwrap_texels_per_unit"  # the options' key for a capped unwrap density
 _NO_CHART = 0xFFFFFFFF
@@ -100,12 +102,6 @@ class Atlas:
 
 # ----------------------------------------------------------------------------- helpers
 
-def _tri_area(p: np.ndarray) -> np.ndarray:
-    """(T,3,3) corner positions -> (T,) float64 world area."""
-    p = p.astype(np.float64)
-    return 0.5 * np.linalg.norm(np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]), axis=1)
-
-
 def _uv_area(u: np.ndarray) -> np.ndarray:
     """(T,3,2) corner UVs -> (T,) float64 signed area."""
     u = u.astype(np.float64)
@@ -118,7 +114,7 @@ def _degenerate(scene) -> np.ndarray:
     """(T,) bool triangles of zero world area (same threshold as scene.validate)."""
     p = scene.triangle_positions()
     ext = float(np.ptp(scene.positions, axis=0).max()) if len(scene.positions) else 0.0
-    return 2.0 * _tri_area(p) <= 1e-12 * max(ext, 1e-6) ** 2
+    return 2.0 * triangle_areas(p) <= 1e-12 * max(ext, 1e-6) ** 2
 
 
 def _baked_objects(scene) -> list[int]:
@@ -129,7 +125,7 @@ def default_texels_per_unit(scene) -> float:
     """Texel density that gives the scene's baked surfaces about 256 x 256 texels in all
     (the Cornell box: ~26 m^2 -> ~50 texels/m). Returns texels per metre."""
     baked = np.isin(scene.tri_object, _baked_objects(scene))
-    area = float(_tri_area(scene.triangle_positions()[baked]).sum())
+    area = float(triangle_areas(scene.triangle_positions()[baked]).sum())
     if not np.isfinite(area) or area <= 0:
         return 1.0
     return 256.0 / float(np.sqrt(area))
@@ -209,7 +205,7 @@ def unwrap_object(positions: np.ndarray, triangles: np.ndarray, options: dict) -
     p = np.ascontiguousarray(positions, np.float32)
     t = np.ascontiguousarray(triangles, np.uint32)
     T = len(t)
-    area = float(_tri_area(p[t.astype(np.int64)]).sum())
+    area = float(triangle_areas(p[t.astype(np.int64)]).sum())
     a = _new_atlas()
     a.add_mesh(p, t)
     po = xatlas.PackOptions()
@@ -238,7 +234,7 @@ def unwrap_object(positions: np.ndarray, triangles: np.ndarray, options: dict) -
     tri_chart = chart[idx].min(axis=1)
     keep = tri_chart >= 0
     if keep.any():
-        wa = _tri_area(p[t[keep].astype(np.int64)])
+        wa = triangle_areas(p[t[keep].astype(np.int64)])
         ua = np.abs(_uv_area(uvm[idx[keep]]))
         n = int(chart.max()) + 1
         sw = np.bincount(tri_chart[keep], wa, n)
@@ -397,7 +393,7 @@ def _unwrap_all(scene, objs: list[int], cache_dir, workers, timeout, progress, t
         o = scene.objects[i]
         tris = scene.triangles[scene.object_triangles(i)].astype(np.int64) - o.vert_start
         pos = scene.positions[o.vert_start:o.vert_start + o.vert_count]
-        area = float(_tri_area(pos[tris]).sum())
+        area = float(triangle_areas(pos[tris]).sum())
         opts = chart_options_for(o.tri_count, area)
         capped = unwrap_density(area, tpu)
         if capped is not None:
@@ -510,7 +506,7 @@ def _check_settings(scene, tpu, max_size, padding, objs):
                             subject="texels_per_unit",
                             fix="set texels per unit (metre) above 0, e.g. 32", code="E-TEXEL-DENSITY")
     baked = np.isin(scene.tri_object, objs)
-    area = float(_tri_area(scene.triangle_positions()[baked]).sum())
+    area = float(triangle_areas(scene.triangle_positions()[baked]).sum())
     texels = area * float(tpu) ** 2
     n_atlas = texels / (0.5 * max_size * max_size)
     if texels > MAX_TEXELS or n_atlas > MAX_ATLASES:
@@ -518,7 +514,8 @@ def _check_settings(scene, tpu, max_size, padding, objs):
             f"texel density {float(tpu):g}/m over {area:.3g} m^2 needs ~{texels:.3g} texels "
             f"(~{int(np.ceil(n_atlas))} atlases of {max_size}^2; limits {MAX_TEXELS} texels, "
             f"{MAX_ATLASES} atlases)", subject="texels_per_unit",
-            fix=f"lower texels per unit to at most {np.sqrt(min(MAX_TEXELS, MAX_ATLASES * 0.5 * max_size ** 2) / max(area, 1e-12)):.3g} "
+            fix=f"lower texels per unit to at most "
+                f"{np.sqrt(min(MAX_TEXELS, MAX_ATLASES * 0.5 * max_size ** 2) / max(area, 1e-12)):.3g} "
                 f"or raise max_size", code="E-ATLAS-TOO-BIG")
 
 
@@ -664,7 +661,7 @@ def _keep_uvs(scene, objs, tpu, max_size, padding) -> Atlas:
     lm = np.asarray(lm, np.float32)
     oa = scene.lightmap_atlas
     oa = np.zeros(len(scene.objects), np.int32) if oa is None else np.asarray(oa, np.int32)
-    wa = _tri_area(scene.triangle_positions())
+    wa = triangle_areas(scene.triangle_positions())
     ua = np.abs(_uv_area(lm))
     for i in objs:
         sl = scene.object_triangles(i)

@@ -1,10 +1,10 @@
 """Denoising of a baked atlas: OpenImageDenoise's lightmap filter, kept honest by the raw bake.
 
-A Monte Carlo lightmap at 64 samples has per-texel noise of 20-45 % on the Cornell box
-(fireflies from paths that find the slit round the light). OIDN's ``RTLightmap`` filter (a
-network trained on HDR lightmaps) takes that to about 3 % against a converged Cycles bake, but
-on its own it errs in two ways, and the raw bake (unbiased, with a variance per texel)
-corrects both:
+A raw Monte Carlo lightmap is noisy: about 24 % relative RMSE on the Cornell box at the default
+128 paths (fireflies from paths that find the slit round the light). OIDN's ``RTLightmap``
+filter (a network trained on HDR lightmaps) takes that to about 2.5 % against a converged
+Cycles bake, but on its own it errs in two ways, and the raw bake (unbiased, with a variance
+per texel) corrects both:
 
 1. It smooths real detail (contact shadows, the edge of a sun patch: on a floor of props its
    output is further from converged Cycles than the raw bake) and shifts clean texels (up to
@@ -18,16 +18,17 @@ corrects both:
    per channel, to the raw bake's texel sum -- shrunk towards no change by how far that
    difference stands above the raw sum's own noise (James-Stein: ``w = max(0, 1 - var /
    d^2)``), so charts whose sums are mostly noise keep the atlas-level correction
-   (`restore_energy`). On the Cornell box at 128 paths this takes the small box from -0.9 %
-   to -0.2 % and the atlas from -0.2 % to -0.1 %.
+   (`restore_energy`). On the Cornell box at 128 paths the small box's bias is -0.2 % with
+   this correction and -0.9 % without it; the atlas's, -0.1 % and -0.2 %.
 
 The path tracer's bakes are filtered in two parts (`denoise_split`): the direct light (what
 each path found at its first vertex), which holds the sharp detail and is clean, and the
 indirect light, smooth and noisy; each with its own variance, the direct one corrected for
-the stratification of its samples (measured on each bake). Against converged Cycles at 128
-paths this (with the blend's margin) takes the props floor from 2.7 to 2.0 % RMSE, the room
-lit through a door from 4.1 to 3.5 %, the HDRI courtyard from 1.17 to 1.05 %, the Cornell
-box from 2.55 to 2.0 %.
+the stratification of its samples (measured on each bake). The direct light's sharp detail is
+what one filter on the whole light blurs: against converged Cycles at 128 paths, RMSE with one
+filter / with the split (and the blend's margin) is 2.7 / 2.0 % on the props floor, 4.1 / 3.5 %
+in the room lit through a door, 1.17 / 1.05 % in the HDRI courtyard, 2.55 / 2.0 % on the
+Cornell box.
 
 The filter sees the dilated image (gutters hold their own chart's values, so it does not
 pull black in at chart borders); afterwards the gutters are dilated again from the
@@ -36,6 +37,8 @@ twice the light gives twice the denoised lightmap.
 """
 
 from __future__ import annotations
+
+import sys
 
 import numpy as np
 
@@ -73,11 +76,58 @@ def describe() -> dict:
 
 def chart_labels(filled: np.ndarray) -> np.ndarray:
     """(H,W) int64 region id per texel, -1 where not filled: the 8-connected runs of filled
-    texels (the charts: the atlas pads them apart). filled: (H,W) bool."""
-    from scipy import ndimage
+    texels (the charts: the atlas pads them apart), numbered in raster order of their first
+    texel (as ``scipy.ndimage.label`` numbers them). filled: (H,W) bool.
 
-    comp, _ = ndimage.label(filled, structure=np.ones((3, 3), bool))
-    return np.where(filled, comp.astype(np.int64) - 1, -1)
+    ``scipy.ndimage.label`` where scipy.ndimage is loaded already or the atlas is large; else
+    `_labels_numpy` (the same labels): importing scipy.ndimage (~0.2-0.3 s, with scipy.special)
+    costs about a third of what ``baker relight`` spends denoising the Cornell box."""
+    filled = np.asarray(filled, bool)
+    if "scipy.ndimage" in sys.modules or filled.size > NUMPY_LABELS_UP_TO:
+        from scipy import ndimage
+
+        comp, _ = ndimage.label(filled, structure=np.ones((3, 3), bool))
+        return np.where(filled, comp.astype(np.int64) - 1, -1)
+    return _labels_numpy(filled)
+
+
+# texels up to which `_labels_numpy` beats importing scipy.ndimage (measured, 2 loaded cores:
+# 320 x 284 in ~0.03 s; it grows about linearly, ~0.45 s per million texels)
+NUMPY_LABELS_UP_TO = 1 << 19
+
+
+def _labels_numpy(filled: np.ndarray) -> np.ndarray:
+    """`chart_labels` in numpy: hook-and-jump union-find over the 8-neighbour pairs."""
+    h, w = filled.shape
+    node = np.full(filled.shape, -1, np.int64)
+    idx = np.flatnonzero(filled)
+    node.reshape(-1)[idx] = np.arange(idx.size)
+    a_parts, b_parts = [], []
+    for dy, dx in ((0, 1), (1, -1), (1, 0), (1, 1)):  # each 8-neighbour pair once
+        x0, x1 = max(-dx, 0), w - max(dx, 0)  # texel (y, x) and its neighbour (y+dy, x+dx)
+        a, b = node[:h - dy, x0:x1], node[dy:, x0 + dx:x1 + dx]
+        ok = (a >= 0) & (b >= 0)
+        a_parts.append(a[ok])
+        b_parts.append(b[ok])
+    A, B = np.concatenate(a_parts), np.concatenate(b_parts)
+    root = np.arange(idx.size)
+    while True:
+        ra, rb = root[A], root[B]
+        diff = ra != rb
+        if not diff.any():
+            break
+        lo = np.minimum(ra[diff], rb[diff])
+        np.minimum.at(root, ra[diff], lo)  # hook each root to the smallest root next to it
+        np.minimum.at(root, rb[diff], lo)
+        while True:  # and jump: every node to its root
+            nxt = root[root]
+            if np.array_equal(nxt, root):
+                break
+            root = nxt
+    _, comp = np.unique(root, return_inverse=True)  # roots are the smallest raster index
+    out = np.full(h * w, -1, np.int64)
+    out[idx] = comp.reshape(-1)
+    return out.reshape(h, w)
 
 
 def restore_energy(raw: np.ndarray, den: np.ndarray, labels: np.ndarray,
@@ -231,7 +281,7 @@ def denoise_split(direct: np.ndarray, direct_var: np.ndarray, indirect: np.ndarr
     Indirect light is smooth and carries most of the noise: the filter can take it hard.
     Direct light holds the detail (contact shadows, sun patches) and, stratified, is far
     cleaner than its sample variance says: its variance should come in divided by that
-    factor (the pipeline measures it: `pipeline._direct_gain`), so the blend keeps its raw
+    factor (the path integrator measures it: `path_bake.direct_gain`), so the blend keeps its raw
     texels wherever the filter would blur them. Measured (RMSE against converged Cycles at
     128 paths; one filter / the split): props floor 2.73 / 1.99 %, room lit through a door
     4.14 / 3.47 %, HDRI courtyard 1.17 / 1.05 %, Cornell box 2.55 / 2.02 %.

@@ -10,22 +10,22 @@ rotates the texture coordinate: the map is looked up at R d (Cycles' svm_mapping
 Mapping node (lookup at R^-1 d) is converted to the equivalent Point rotation on extraction.
 
 Sampling: a 2D piecewise-constant distribution over half-pixel sub-cells, weighted by the mean of
-the bilinearly interpolated luminance over each (`bilinear_subcell_means`) x sin(theta), inverted with cumulative tables and binary search; a direction's
-solid-angle pdf is p(u, v) / (2 pi^2 sin(theta)).
+the bilinearly interpolated luminance over each (`bilinear_subcell_means`) x sin(theta),
+inverted with cumulative tables and binary search; a direction's solid-angle pdf is
+p(u, v) / (2 pi^2 sin(theta)).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+from .color import LUMA
 from .errors import InputError
 from .mapcheck import (NEGLIGIBLE_NEGATIVE, _negatives, check_map,  # noqa: F401 (baker.envmap.*)
                        negative_fraction, negligible_negatives)
 from .sampling import sample_uniform_sphere, uniform_sphere_pdf
 from .scene import Scene
 from .shading import bilinear
-
-LUMA = np.array([0.2126, 0.7152, 0.0722])
 
 
 def euler_xyz_matrix(rot: tuple[float, float, float]) -> np.ndarray:

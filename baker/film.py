@@ -11,6 +11,8 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
+from .color import LUMA
+
 
 @dataclass
 class Film:
@@ -52,10 +54,9 @@ class Film:
 
     def relative_error(self) -> np.ndarray:
         """(N,) standard error of the luminance mean over the mean (inf where the mean is 0)."""
-        w = np.array([0.2126, 0.7152, 0.0722])
-        m = self.mean() @ w
+        m = self.mean() @ LUMA
         # var of a weighted sum ignoring channel covariance (upper bound up to correlation)
-        se = np.sqrt(self.variance_of_mean() @ (w ** 2))
+        se = np.sqrt(self.variance_of_mean() @ (LUMA ** 2))
         return np.where(m > 0, se / np.where(m > 0, m, 1), np.inf)
 
 

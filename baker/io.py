@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .color import LUMA
 from .errors import InputError, OutputError
 
 
@@ -170,7 +171,7 @@ def preview(image: np.ndarray, exposure: float | None = None) -> np.ndarray:
     """(H, W, 3) uint8 preview: exposure to put the 99th percentile of lit texels near 0.8,
     Reinhard-style shoulder, sRGB encoding."""
     img = np.asarray(image, np.float32)
-    lum = img @ np.array([0.2126, 0.7152, 0.0722], np.float32)
+    lum = img @ LUMA.astype(np.float32)
     if exposure is None:
         lit = lum[lum > 0]
         ref = float(np.percentile(lit, 99)) if lit.size else 1.0

@@ -1,7 +1,7 @@
 """Emitters and next-event estimation: Blender's lights with Cycles' conventions, emissive
 triangles, and light selection by power or by each light's estimated irradiance at the point.
 
-Radiance conventions (Cycles 4.5, see CYCLES_FACTS.md and tests/test_lights.py):
+Radiance conventions (Cycles 4.5, see CYCLES_NOTES.md and tests/test_lights.py):
 
 - point / spot, power P, radius r: radiance L = P / (4 pi^2 r^2). With soft falloff (Blender's
   default) the light is a Lambertian disk of radius r facing the shading point, so irradiance on
@@ -40,12 +40,12 @@ import numpy as np
 from .sampling import (SOLID_ANGLE_MIN, SOLID_ANGLE_NEAR, orthonormal_basis, sample_spherical_triangle,
                        spherical_triangle_area, sample_concentric_disk, sample_discrete, sample_triangle,
                        sample_uniform_cone, to_world)
+from .color import LUMA
 from .errors import InputError
 from .scene import Scene
 
 POINT, SPOT, SUN, AREA, TRIANGLE = range(5)
 KIND_OF = {"POINT": POINT, "SPOT": SPOT, "SUN": SUN, "AREA": AREA}
-LUMA = np.array([0.2126, 0.7152, 0.0722])
 STRATEGIES = ("local", "power", "uniform")
 LOCAL_MAX = 64  # analytic lights up to which selection is local (its cost grows with their number)
 DEFENSIVE = 0.1  # share of the power distribution in local selection
@@ -88,14 +88,14 @@ class LightSampler:
         kind, power, rad, pos, axis, ex, ey, lum = [], [], [], [], [], [], [], []
         radius, cos_half, smooth_inv, sx, sy, disk, soft, area = [], [], [], [], [], [], [], []
         self.names: list[str] = []
-        for l in lights:
-            m = np.array(l.matrix, np.float64)
-            k = KIND_OF[l.type]
-            col = np.array(l.color, np.float64) * l.power
+        for light in lights:
+            m = np.array(light.matrix, np.float64)
+            k = KIND_OF[light.type]
+            col = np.array(light.color, np.float64) * light.power
             x_axis = m[:3, 0] / max(np.linalg.norm(m[:3, 0]), 1e-30)
             y_axis = m[:3, 1] / max(np.linalg.norm(m[:3, 1]), 1e-30)
             d = -m[:3, 2] / max(np.linalg.norm(m[:3, 2]), 1e-30)
-            r = max(float(l.radius), 0.0)
+            r = max(float(light.radius), 0.0)
             L = col / (4 * np.pi)  # point intensity, per r=0
             a = 0.0
             ch, smi, s_x, s_y, dsk = 1.0, 0.0, 0.0, 0.0, False
@@ -104,26 +104,26 @@ class LightSampler:
                     L = col / (4 * np.pi ** 2 * r ** 2)
                 p_est = float(col @ LUMA)
                 if k == SPOT:
-                    ch = float(np.cos(l.spot_size / 2))
-                    blend = float(l.spot_blend)
+                    ch = float(np.cos(light.spot_size / 2))
+                    blend = float(light.spot_blend)
                     smi = 1.0 / ((1.0 - ch) * blend) if blend > 0 and ch < 1 else np.inf
             elif k == SUN:
-                half = 0.5 * float(l.angle)
+                half = 0.5 * float(light.angle)
                 ch = float(np.cos(half))
                 L = col / (np.pi * np.sin(half) ** 2) if half > 0 else col  # delta: irradiance S
                 p_est = float(col @ LUMA) * np.pi * scene_radius ** 2
             else:  # AREA
-                if float(l.spread) < np.pi - 1e-4:
+                if float(light.spread) < np.pi - 1e-4:
                     # Cycles narrows the emission of a light with spread < 180 degrees (a
                     # soft-box grid); not modelled: a 60 degree square light measured 3.2x
                     # brighter than the Lambertian model under its centre (CYCLES_NOTES.md).
-                    raise InputError(f"area light spread {np.degrees(l.spread):.1f} degrees "
-                                     "is not supported (only 180)", subject=f'light "{l.name}"',
+                    raise InputError(f"area light spread {np.degrees(light.spread):.1f} degrees "
+                                     "is not supported (only 180)", subject=f'light "{light.name}"',
                                      fix="set the light's Spread to 180 degrees",
                                      code="E-AREA-SPREAD")
-                s_x = float(l.size)
-                s_y = float(l.size if l.shape in ("SQUARE", "DISK") else l.size_y)
-                dsk = l.shape in ("DISK", "ELLIPSE")
+                s_x = float(light.size)
+                s_y = float(light.size if light.shape in ("SQUARE", "DISK") else light.size_y)
+                dsk = light.shape in ("DISK", "ELLIPSE")
                 a = s_x * s_y * (np.pi / 4 if dsk else 1.0)
                 L = col / (np.pi * a) if a > 0 else col * 0
                 p_est = float(col @ LUMA)
@@ -141,9 +141,9 @@ class LightSampler:
             sx.append(s_x)
             sy.append(s_y)
             disk.append(dsk)
-            soft.append(bool(l.soft_falloff))
+            soft.append(bool(light.soft_falloff))
             area.append(a)
-            self.names.append(l.name)
+            self.names.append(light.name)
         # emissive triangles
         emission = scene.triangle_emission().astype(np.float64)
         tri_ids = np.flatnonzero(emission.max(axis=1) > 0)
@@ -395,7 +395,8 @@ class LightSampler:
             w = to_world(loc, -axis[sphere])
             cos_t = loc[:, 2]
             t_hit = ds * cos_t - np.sqrt(np.maximum(0.0, rs ** 2 - ds ** 2 * (1 - cos_t ** 2)))
-            t_hit = np.where(outside, t_hit, ds * cos_t + np.sqrt(np.maximum(0.0, rs ** 2 - ds ** 2 * (1 - cos_t ** 2))))
+            t_hit = np.where(outside, t_hit,
+                             ds * cos_t + np.sqrt(np.maximum(0.0, rs ** 2 - ds ** 2 * (1 - cos_t ** 2))))
             wi[sphere], dist[sphere] = w, t_hit
             value[sphere] = L[sphere] * (2 * np.pi * (1 - cos_max))[:, None]
         spot = self.kind[idx] == SPOT

@@ -100,7 +100,7 @@ def load_manifest(out_dir: str | Path) -> dict:
                 resolve_inside(out_dir, a[k], what=f"atlas {i} {k}")
         if "file" not in a:
             raise _fail(path, f"atlas {i} names no file")
-    for key, fields in (("objects", ("name", "atlas")), ("emitters", ("name", "kind"))):
+    for key in ("objects", "emitters"):
         items = m.get(key, [])
         if not isinstance(items, list):
             raise _fail(path, f"'{key}' must be a list")

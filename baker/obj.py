@@ -1,8 +1,9 @@
 """Wavefront OBJ/MTL reader (no bpy): groups or objects become scene objects.
 
 Reads ``v``, ``vt``, ``vn``, ``f`` (polygons fan-triangulated, negative indices), ``g``/``o``,
-``usemtl``, ``mtllib`` (objects: see `_object_names`); from MTL ``Kd``, ``Ke`` and ``map_Kd``. Coordinates are kept as they
-are in the file (no axis conversion). Anything unparsable raises `InputError` with the line.
+``usemtl``, ``mtllib`` (objects: see `_object_names`); from MTL ``Kd``, ``Ke`` and ``map_Kd``.
+Coordinates are kept as they are in the file (no axis conversion). Anything unparsable raises
+`InputError` with the line.
 """
 
 from __future__ import annotations

@@ -26,6 +26,9 @@ from dataclasses import dataclass, fields, replace
 import numpy as np
 from numba import njit
 
+from .scene import triangle_areas
+from .texels import scatter
+
 SUB = 4  # coverage supersampling: SUB x SUB points per texel
 CELLS = 4  # footprint visibility: CELLS x CELLS cells per texel footprint (`Texels.visible`)
 FULL_FOOTPRINT = (1 << CELLS * CELLS) - 1
@@ -90,10 +93,7 @@ class Texels:
 
     def image(self, values: np.ndarray, fill=0.0) -> np.ndarray:
         """Scatter per-texel ``values`` (N, ...) into an (H, W, ...) image."""
-        values = np.asarray(values)
-        out = np.full((self.height * self.width,) + values.shape[1:], fill, values.dtype)
-        out[self.pixel] = values
-        return out.reshape((self.height, self.width) + values.shape[1:])
+        return scatter(self.pixel, values, self.width, self.height, fill)
 
     def valid_mask(self) -> np.ndarray:
         """(H, W) bool: the texels a bake writes (covered and not buried)."""
@@ -212,8 +212,7 @@ def rasterize(scene, atlas, index: int) -> Texels:
     tris = np.flatnonzero(np.asarray(atlas.tri_atlas) == index).astype(np.int64)
     q = _texel_coords(atlas, index, tris)
     A, B, C, sgn, toplft, area2 = _edges(q)
-    wp = scene.positions[scene.triangles[tris]].astype(np.float64)
-    warea2 = np.linalg.norm(np.cross(wp[:, 1] - wp[:, 0], wp[:, 2] - wp[:, 0]), axis=1)
+    warea2 = 2.0 * triangle_areas(scene.positions[scene.triangles[tris]])
     ext = float(np.ptp(scene.positions, axis=0).max()) if len(scene.positions) else 1.0
     ok = (area2 > 1e-9) & (warea2 > 1e-12 * max(ext, 1e-6) ** 2) & np.isfinite(q).all((1, 2))
     lo = np.floor(q.min(1))
@@ -322,7 +321,7 @@ def _empty(index, W, H) -> Texels:
 
 # The texel's footprint: sample points are jittered over the central FOOTPRINT x FOOTPRINT of the
 # texel square. Cycles' bake jitters over the central half (measured: across a hard sun shadow
-# edge, a full-texel box put baker's edge texels 14 % of the lit level off Cycles' (RMS), half
+# edge, a full-texel box puts baker's edge texels 14 % of the lit level off Cycles' (RMS), half
 # a texel 1.3 %, 0.7 and 0.3 of a texel 7.6 % and 16 %), and a texel stores what Cycles' bake gives.
 FOOTPRINT = 0.5
 

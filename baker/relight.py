@@ -3,8 +3,10 @@ bake, without tracing a ray.
 
     baker relight OUTDIR --emitter NAME=SCALE [--emitter NAME=SCALE ...] [--out DIR]
 
-Form factors do not depend on the lights, and every first-bounce term is stored per emitter
-(transport.npz, see baker/integrators/radiosity/), so new strengths are one sparse solve.
+The light is linear in the emitter strengths, and a bake stores each emitter's solution
+(transport.npz, see baker/integrators/radiosity/transport.py), so new strengths are a weighted
+sum of them: no ray, no solve (a transport without them, written by an older baker, is
+solved again from its form factors). The gutters are dilated and the atlas denoised as the bake did.
 
 - NAME is a name from the manifest's ``emitters`` list (a light, an emissive material, or
   ``World``); SCALE (>= 0) multiplies that emitter's strength *at bake time*: relighting twice
@@ -46,7 +48,7 @@ def parse_emitters(items: list[str]) -> dict[str, float]:
 
 
 def relight(folder, scales: dict[str, float], out=None) -> dict:
-    """Re-solve a radiosity bake in ``folder`` for new emitter ``scales`` {name: scale};
+    """Relight a radiosity bake in ``folder`` for new emitter ``scales`` {name: scale};
     write the result to ``out`` (default: ``folder``, replaced atomically). Returns the new
     manifest."""
     import numpy as np
@@ -63,7 +65,8 @@ def relight(folder, scales: dict[str, float], out=None) -> dict:
         raise InputError("this bake has no radiosity transport", subject=f'folder "{folder}"',
                          fix="re-bake with --method radiosity (within its memory limit)",
                          code="E-NO-TRANSPORT")
-    tp = Transport.load(resolve_inside(folder, name, what="transport"))
+    # the form factors (95 % of the file) are read only for a transport that must be solved
+    tp = Transport.load(resolve_inside(folder, name, what="transport"), form_factors=False)
     names = [e[0] for e in tp.emitters]
     unknown = sorted(set(scales) - set(names))
     if unknown:
@@ -71,7 +74,8 @@ def relight(folder, scales: dict[str, float], out=None) -> dict:
                             fix=f"use one of {names}", code="E-RELIGHT-EMITTER")
     current = dict(manifest.get("relight", {}).get("scales", {}))
     s = np.array([float(scales.get(n, current.get(n, 1.0))) for n in names])
-    values, res = tp.texel_values(s)
+    solved = not tp.solves_by_sum()
+    values, res = tp.relit_values(s)
     images = tp.images(values)
     if manifest.get("settings", {}).get("denoise", False):  # as the bake did
         from .denoise import denoise_atlas
@@ -83,6 +87,7 @@ def relight(folder, scales: dict[str, float], out=None) -> dict:
     target = Path(out) if out is not None else folder
     new = dict(manifest)
     new["relight"] = {"scales": dict(zip(names, map(float, s))), "from": str(folder),
+                      "solved": solved,  # False: a sum of the stored per-emitter solutions
                       "iterations": len(res), "residuals": [float(f"{x:.4g}") for x in res],
                       "seconds": round(time.perf_counter() - t0, 4)}
     with staged_directory(target) as stage:

@@ -66,7 +66,8 @@ def hash_uniform_numpy(keys: np.ndarray, stream: int, dims: int) -> np.ndarray:
     k = np.asarray(keys, np.uint64)[:, None]
     d = np.arange(dims, dtype=np.uint64)[None, :]
     with np.errstate(over="ignore"):
-        x = k * np.uint64(0x9E3779B97F4A7C15) + (d + np.uint64(stream) * np.uint64(0x100000001B3)) * np.uint64(0xBF58476D1CE4E5B9)
+        x = (k * np.uint64(0x9E3779B97F4A7C15)
+             + (d + np.uint64(stream) * np.uint64(0x100000001B3)) * np.uint64(0xBF58476D1CE4E5B9))
         x ^= x >> np.uint64(30)
         x *= np.uint64(0xBF58476D1CE4E5B9)
         x ^= x >> np.uint64(27)

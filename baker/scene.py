@@ -167,6 +167,13 @@ class Scene:
                        lightmap_atlas=np.asarray(atlas_of_object, np.int32))
 
 
+def triangle_areas(corners: np.ndarray) -> np.ndarray:
+    """(T, 3, 3) corner positions (`Scene.triangle_positions` or a part of it) -> (T,) float64
+    world areas."""
+    p = corners.astype(np.float64)
+    return 0.5 * np.linalg.norm(np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]), axis=1)
+
+
 # ----------------------------------------------------------------------------- validation
 
 def _name_of(scene: Scene, tri: int) -> str:
@@ -212,8 +219,7 @@ def validate(scene: Scene) -> Scene:
     if scene.tri_material.min() < 0 or scene.tri_material.max() >= len(scene.materials):
         raise InputError("a triangle refers to a missing material", subject="scene",
                          fix="assign a material to every face", code="E-BAD-MATERIAL")
-    p = scene.triangle_positions().astype(np.float64)
-    area2 = np.linalg.norm(np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]), axis=1)
+    area2 = 2.0 * triangle_areas(scene.triangle_positions())
     ext = float(np.ptp(scene.positions, axis=0).max()) if V else 0.0
     degenerate = area2 <= (1e-12 * max(ext, 1e-6) ** 2)
     for i, o in enumerate(scene.objects):
@@ -260,7 +266,7 @@ def save(scene: Scene, path: str | Path) -> None:
     meta = {
         "objects": [asdict(o) for o in scene.objects],
         "materials": [asdict(m) for m in scene.materials],
-        "lights": [asdict(l) for l in scene.lights],
+        "lights": [asdict(light) for light in scene.lights],
         "world": asdict(scene.world),
         "cameras": [asdict(c) for c in scene.cameras],
         "num_textures": len(scene.textures),
@@ -298,7 +304,7 @@ def load(path: str | Path) -> Scene:
     return Scene(
         objects=tuple(_make(ObjectInfo, o) for o in meta["objects"]),
         materials=tuple(_make(Material, m) for m in meta["materials"]),
-        lights=tuple(_make(Light, l) for l in meta["lights"]),
+        lights=tuple(_make(Light, light) for light in meta["lights"]),
         world=_make(World, meta["world"]),
         cameras=tuple(_make(Camera, c) for c in meta["cameras"]),
         textures=textures,
@@ -340,7 +346,9 @@ def from_objects(meshes: list[dict], materials: list[Material], **kw) -> Scene:
         objects.append(ObjectInfo(m["name"], t0, len(t), v0, len(p), bool(m.get("bake", True))))
         v0 += len(p)
         t0 += len(t)
-    cat = lambda xs, shape, dt: np.concatenate(xs).astype(dt) if xs else np.zeros(shape, dt)
+    def cat(xs, shape, dt):
+        return np.concatenate(xs).astype(dt) if xs else np.zeros(shape, dt)
+
     return Scene(
         positions=cat(pos, (0, 3), np.float32),
         triangles=cat(tris, (0, 3), np.int32),

@@ -3,6 +3,12 @@
     python scripts/bench.py [--scenes cornell,room,courtyard,props] [--methods path,radiosity]
                             [--samples N] [--quick] [--ref-samples N] [--no-cycles] [--json FILE]
     python scripts/bench.py --checks [--no-cycles] [--json FILE]
+    python scripts/bench.py --table-from FILE.json [--markdown OUT.md]
+
+``--markdown OUT.md`` also writes the run's rows as the markdown table of docs/benchmarks.md
+(scene, method, baker s, rel. RMSE, Cycles s to that error, speedup, ray rate / raw embreex);
+``--table-from FILE.json`` renders that table from the ``--json`` output of an earlier run
+(to stdout, or to ``--markdown``) without baking anything, so the docs' table is generated.
 
 ``--checks`` measures, instead, the timings that once were asserted in the unit tests (a
 wall-clock limit in a test fails on a loaded machine and passes on a fast one whatever the code
@@ -37,9 +43,9 @@ For each scene (blend_files/*.blend, built by scripts/make_blend_files.py), in o
    fixture of tests/fixtures/cornell_reference.npz (Cycles, 4 seeds x 2048 spp, when the UVs
    match), else two seeds at ``--ref-samples`` each, kept between runs (`reference_cache`: a
    scene's reference is computed once per UV layout). Errors are luminance RMSEs over the
-   compared texels (those the two bakers rasterise alike, away from emitters:
-   tests/test_cycles_cornell.py) with the reference's own noise variance subtracted from every
-   mean squared error; a 2 x 128 spp reference cannot resolve errors of a few per cent (its
+   compared texels (those the two bakers rasterise alike, away from emitters: the validator's
+   ``baker.validate.compared_texels``) with the reference's own noise variance subtracted from
+   every mean squared error; a 2 x 128 spp reference cannot resolve errors of a few per cent (its
    own noise is 20-30 %), so away from the Cornell box the denoised bakes' errors are upper
    bounds. Cycles at two sample counts gives RMSE = k / sqrt(spp) (fitted with the slope fixed
    at -1/2; the free slope is printed as a check) and time = a + b spp; the spp and the time
@@ -65,10 +71,15 @@ from pathlib import Path
 
 import numpy as np
 
+from baker.color import LUMA
+
 REPO = Path(__file__).resolve().parents[1]
 SCENES = {"cornell": "cornell_box", "room": "room_door_ajar", "courtyard": "courtyard_hdri",
           "props": "props_floor"}
-LUMA = np.array([0.2126, 0.7152, 0.0722])
+# interiors lit mostly by indirect light (make_blend_files.INTERIORS), built into the cache
+INTERIORS = {"door": "two_rooms_door", "interior-window": "two_rooms_window",
+             "window": "window_room", "uplit": "uplit_room"}
+ALL_SCENES = {**SCENES, **INTERIORS}
 
 
 def log(msg: str) -> None:
@@ -336,18 +347,11 @@ def run_raw(res, baker_stats, threads: int, batch: int, pool_max: int):
 # ----------------------------------------------------------------------------- 3. Cycles
 
 def compared_mask(res):
-    """Texels both bakers rasterise alike (tests/test_cycles_cornell.py), away from emitters."""
-    tx = res.texels[0]
-    sc = res.scene
-    ok = tx.valid & ~tx.moved & tx.center_inside & (tx.coverage > 0.999)
-    em = sc.triangle_emission().max(axis=1) > 0
-    if em.any():
-        pts = sc.triangle_positions()[em].reshape(-1, 3)
-        lo, hi = pts.min(0), pts.max(0)
-        p = tx.position.astype(np.float64)
-        gap = np.linalg.norm(np.maximum(0, np.maximum(lo - p, p - hi)), axis=1)
-        ok &= gap >= 2 * tx.world_size
-    return ok
+    """The texels `baker validate` compares (`baker.validate.compared_texels`), so that the
+    RMSE here is the validator's."""
+    from baker.validate import compared_texels
+
+    return compared_texels(res.scene, res.texels[0])
 
 
 def texel_values(res, images, mask):
@@ -361,12 +365,16 @@ FIXTURE = REPO / "tests" / "fixtures" / "cornell_reference.npz"
 
 def converged_reference(res, blend: Path, mask):
     """The Cornell fixture (Cycles, 4 x 2048 spp on the default bake's UVs), when this bake
-    has those UVs: (reference (M,), variance of its mean (M,)); else None."""
+    has those UVs and its bounce limit: (reference (M,), variance of its mean (M,)); else None."""
     import hashlib
+
+    from baker.validate import reference_bounces
 
     if not FIXTURE.is_file() or blend.name != "cornell_box.blend":
         return None
     with np.load(FIXTURE) as z:
+        if int(z["bounces"]) != reference_bounces(res.manifest["settings"]):
+            return None
         if str(z["blend_sha256"]) != hashlib.sha256(blend.read_bytes()).hexdigest():
             return None
         if z["uvs"].shape != res.atlas.uvs.shape or not np.allclose(z["uvs"], res.atlas.uvs, atol=1e-6):
@@ -477,18 +485,38 @@ def time_to_error(cy, res, wall_s: float) -> dict:
 
 # ----------------------------------------------------------------------------- driver
 
-def bench_scene(key: str, args) -> list[dict]:
-    """One row per method: baker, raw Embree on the same rays (path tracer), Cycles."""
+def scene_blend(key: str) -> Path:
+    """The .blend of a bench scene: blend_files/ for SCENES, built once into the bench cache
+    for INTERIORS."""
+    if key in INTERIORS:
+        import importlib.util
+
+        spec = importlib.util.spec_from_file_location("make_blend_files",
+                                                      REPO / "scripts" / "make_blend_files.py")
+        mod = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(mod)
+        root = Path(os.environ.get("BAKER_BENCH_CACHE", Path.home() / ".cache" / "baker" / "bench"))
+        blend = root / "scenes" / f"{INTERIORS[key]}.blend"
+        if not blend.is_file():
+            with quiet_stdout():
+                mod.INTERIORS[INTERIORS[key]](blend)
+        return blend
     blend = REPO / "blend_files" / f"{SCENES[key]}.blend"
     if not blend.is_file():
         raise SystemExit(f"bench: {blend} is missing: run scripts/make_blend_files.py")
+    return blend
+
+
+def bench_scene(key: str, args) -> list[dict]:
+    """One row per method: baker, raw Embree on the same rays (path tracer), Cycles."""
+    blend = scene_blend(key)
     rows, bakes = [], []
     with tempfile.TemporaryDirectory(prefix=f"bench-{key}-") as tmp:
         work = Path(tmp)
         for method in args.methods:
-            log(f"{SCENES[key]}: baker bake --method {method}")
+            log(f"{ALL_SCENES[key]}: baker bake --method {method}")
             res, bs = run_baker(blend, work, args.samples, args.threads, method)
-            row = {"scene": SCENES[key], "method": method, "baker": bs}
+            row = {"scene": ALL_SCENES[key], "method": method, "baker": bs}
             log(f"  {bs['wall_s']:.1f} s, {bs['rays'] / 1e6:.1f} M rays")
             if method == "path":
                 log("  raw Embree, same rays")
@@ -504,7 +532,9 @@ def bench_scene(key: str, args) -> list[dict]:
                 assert np.array_equal(res.atlas.uvs, first.atlas.uvs)
             spp = rows[0]["baker"]["samples"]
             pair = args.cycles_samples or (max(4, spp // 4), spp)
-            bounces = int(first.manifest["settings"]["bounces"])
+            from baker.validate import reference_bounces
+
+            bounces = reference_bounces(first.manifest["settings"])  # 1024 for unbounded bakes
             cy = run_cycles(first, blend, work / f"bake_{args.methods[0]}", bounces, pair,
                             args.ref_samples, args.threads)
             public = {k: v for k, v in cy.items() if k not in ("mask", "ref")}
@@ -543,6 +573,44 @@ def table(rows) -> str:
     out = ["  ".join(h.rjust(wd) for h, wd in zip(head, widths))]
     out += ["  ".join(v.rjust(wd) for v, wd in zip(x, widths)) for x in lines]
     return "\n".join(out)
+
+
+SCENE_LABELS = {"cornell_box": "Cornell box", "room_door_ajar": "room, door ajar",
+                "courtyard_hdri": "courtyard (HDRI)", "props_floor": "120 props",
+                "two_rooms_door": "two rooms, door", "two_rooms_window": "two rooms, window",
+                "window_room": "room, window", "uplit_room": "room, uplit"}
+SPEEDUP_TARGET = 10.0  # speedups at or above it are bold in the markdown table
+
+
+def markdown_table(rows) -> str:
+    """The rows of a run (``--json``'s ``scenes``) as docs/benchmarks.md's markdown table."""
+    out = ["| scene | method | baker s | rel. RMSE | Cycles s to that error | speedup "
+           "| ray rate / raw embreex (tracing) |",
+           "|---|---|---|---|---|---|---|"]
+    for r in rows:
+        b, c = r["baker"], r.get("cycles") or {}
+        method = r["method"] + ("" if b.get("denoised", True) else " (raw)")
+        rmse = (c.get("baker") or {}).get("rmse")
+        rmse_s = "-" if rmse is None else f"{100 * rmse:.{2 if 100 * rmse < 2 else 1}f} %"
+        s = r.get("speedup")
+        speed = "-" if s is None else f"{s:.{0 if s >= 10 else 1}f}x"
+        if s is not None and s >= SPEEDUP_TARGET:
+            speed = f"**{speed}**"
+        rate = ""
+        if r.get("ratio_full") is not None:
+            rate = fmt(r["ratio_full"])
+            if r.get("ratio_trace") is not None:
+                rate += f" ({fmt(r['ratio_trace'])})"
+        out.append(f"| {SCENE_LABELS.get(r['scene'], r['scene'])} | {method} | {fmt(b['wall_s'], '.1f')} "
+                   f"| {rmse_s} | {fmt(c.get('seconds_needed'), '.0f')} | {speed} | {rate} |")
+    return "\n".join(out) + "\n"
+
+
+def write_markdown(path: Path | None, rows) -> None:
+    """`markdown_table` of ``rows`` at ``path`` (nothing without one)."""
+    if path:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(markdown_table(rows))
 
 
 CHECK_TARGETS = {"unwrap_s": 20.0, "relight_share": 0.05, "validate_s": 180.0}
@@ -615,10 +683,17 @@ def checks_table(m: dict) -> str:
     return "\n".join(rows)
 
 
+def write_json(path: Path | None, data: dict) -> None:
+    """``data`` as JSON at ``path`` (nothing without one)."""
+    if path:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(data, indent=1, default=float))
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scenes", default=",".join(SCENES),
-                    help=f"comma-separated, of {', '.join(SCENES)} (default: all)")
+                    help=f"comma-separated, of {', '.join(ALL_SCENES)} (default: {', '.join(SCENES)})")
     ap.add_argument("--samples", type=int, default=None, help="baker spp (default: baker's)")
     ap.add_argument("--methods", default="path,radiosity",
                     help="baker methods, comma-separated (default path,radiosity)")
@@ -634,23 +709,35 @@ def main(argv=None) -> int:
     ap.add_argument("--batch", type=int, default=1 << 16, help="rays per raw EmbreeScene.run")
     ap.add_argument("--pool", type=int, default=1 << 20, help="pre-generated rays per kind")
     ap.add_argument("--json", type=Path, default=None, help="write the numbers here")
+    ap.add_argument("--markdown", type=Path, default=None,
+                    help="write the rows as docs/benchmarks.md's markdown table here")
+    ap.add_argument("--table-from", type=Path, default=None, metavar="JSON",
+                    help="bake nothing: render the markdown table of an earlier run's --json "
+                         "output (to stdout, or to --markdown)")
     ap.add_argument("--checks", action="store_true",
                     help="measure only the timing targets once asserted by the tests "
                          "(unwrap, relight share, validate) and print them")
     args = ap.parse_args(argv)
+    if args.table_from:
+        data = json.loads(args.table_from.read_text())
+        if "scenes" not in data:
+            ap.error(f"--table-from: {args.table_from} holds no scene rows (a --checks run?)")
+        if args.markdown:
+            write_markdown(args.markdown, data["scenes"])
+        else:
+            print(markdown_table(data["scenes"]), end="")
+        return 0
     if args.checks:
         m = timing_checks(args)
-        if args.json:
-            args.json.parent.mkdir(parents=True, exist_ok=True)
-            args.json.write_text(json.dumps({"checks": m, "targets": CHECK_TARGETS}, indent=1, default=float))
+        write_json(args.json, {"checks": m, "targets": CHECK_TARGETS})
         print(checks_table(m))
         print(f"on {os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.1f} (above the CPU "
               f"count: timings shared the CPUs)")
         return 0
     keys = [k.strip() for k in args.scenes.split(",") if k.strip()]
     for k in keys:
-        if k not in SCENES:
-            ap.error(f"unknown scene {k!r}: choose from {', '.join(SCENES)}")
+        if k not in ALL_SCENES:
+            ap.error(f"unknown scene {k!r}: choose from {', '.join(ALL_SCENES)}")
     args.methods = [m.strip() for m in args.methods.split(",") if m.strip()]
     if not args.methods or any(m not in ("path", "radiosity") for m in args.methods):
         ap.error("--methods: path and/or radiosity")
@@ -677,9 +764,8 @@ def main(argv=None) -> int:
         info["bpy"] = bpy.app.version_string
     except ImportError:
         pass
-    if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps({"info": info, "scenes": rows}, indent=1, default=float))
+    write_json(args.json, {"info": info, "scenes": rows})
+    write_markdown(args.markdown, rows)
     print(table(rows))
     print(f"total {total:.0f} s on {os.cpu_count()} CPUs, load average {load0[0]:.1f} at the start, "
           f"{load1[0]:.1f} at the end (above the CPU count: timings shared the CPUs)")

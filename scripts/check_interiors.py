@@ -18,6 +18,8 @@ from pathlib import Path
 
 import numpy as np
 
+from baker.color import LUMA
+
 REPO = Path(__file__).resolve().parents[1]
 
 
@@ -38,8 +40,7 @@ def camera_metrics(ref: np.ndarray, test: np.ndarray, vs: dict) -> dict:
     from baker.blender.render import display
     from baker.validate import delta_e_map
 
-    luma = np.array([0.2126, 0.7152, 0.0722])
-    lr, lt = ref.astype(np.float64) @ luma, test.astype(np.float64) @ luma
+    lr, lt = ref.astype(np.float64) @ LUMA, test.astype(np.float64) @ LUMA
     de = delta_e_map(display(ref, vs), display(test, vs))
     sigma = ref.shape[1] / 40
     low = gaussian_filter(lt - lr, sigma)

@@ -24,26 +24,13 @@ import math
 import sys
 from pathlib import Path
 
+from baker.obj import read_mtl
+
 REPO = Path(__file__).resolve().parents[1]
 OBJECT_NAMES = ("floor", "ceiling", "backWall", "rightWall", "leftWall", "shortBox", "tallBox",
                 "light")
 CAMERA_FOV_DEG = 39.3077  # the classic Cornell box camera
 CAMERA_LOCATION = (0.0, -3.94, 1.0)  # Blender coordinates: the open side faces -Y
-
-
-def read_mtl(path: Path) -> dict[str, dict[str, tuple[float, float, float]]]:
-    """{material: {"Kd": rgb, "Ke": rgb}} from an MTL file (only what is needed here)."""
-    mats: dict[str, dict] = {}
-    cur = None
-    for line in path.read_text().splitlines():
-        parts = line.split("#", 1)[0].split()
-        if not parts:
-            continue
-        if parts[0] == "newmtl":
-            cur = mats.setdefault(parts[1], {"Kd": (0.8, 0.8, 0.8), "Ke": (0.0, 0.0, 0.0)})
-        elif cur is not None and parts[0] in ("Kd", "Ke"):
-            cur[parts[0]] = tuple(float(v) for v in parts[1:4])
-    return mats
 
 
 def lambertian(bpy, name: str, kd, ke=(0.0, 0.0, 0.0)):

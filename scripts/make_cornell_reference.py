@@ -23,10 +23,11 @@ from pathlib import Path
 
 import numpy as np
 
+from baker.color import LUMA
+
 REPO = Path(__file__).resolve().parents[1]
 BLEND = REPO / "blend_files" / "cornell_box.blend"
 OUT = REPO / "tests" / "fixtures" / "cornell_reference.npz"
-LUMA = np.array([0.2126, 0.7152, 0.0722])
 
 
 def blend_sha256() -> str:

@@ -15,31 +15,23 @@ from pathlib import Path
 
 import numpy as np
 
-LUMA = np.array([0.2126, 0.7152, 0.0722])
-
+from baker.color import LUMA
+from baker.validate import compared_texels as _validator_compared
 
 EMITTER_GAP_TEXELS = 5
 
 
 def compared_texels(res, atlas: int = 0, emitter_gap: bool = True) -> np.ndarray:
-    """(N,) bool over ``res.texels[atlas]``: the texels both bakes treat the same way, and
-    (``emitter_gap``) at least EMITTER_GAP_TEXELS texel widths from every emitter's bounding
-    box. Next to an emitter the irradiance changes by orders of magnitude inside one texel, so
-    the two bakers' sub-texel sampling decides the texel mean: on the Cornell ceiling, 1 cm
-    above the light's back, baker/Cycles over the texels 2, 3, 5, 10 widths away and beyond is
-    +2.0, +1.2, +0.7, +0.4 % with Cycles at 512 spp (+2.2, +1.3, +0.7, +0.4 % at 128), i.e.
-    the difference sits in the first few texels and is not light transport."""
-    tx = res.texels[atlas]
-    ok = tx.valid & ~tx.moved & tx.center_inside & (tx.coverage > 0.999)
-    sc = res.scene
-    em = sc.triangle_emission().max(axis=1) > 0
-    if emitter_gap and em.any():
-        pts = sc.triangle_positions()[em].reshape(-1, 3)
-        lo, hi = pts.min(0), pts.max(0)
-        p = tx.position.astype(np.float64)
-        gap = np.linalg.norm(np.maximum(0, np.maximum(lo - p, p - hi)), axis=1)
-        ok &= gap >= EMITTER_GAP_TEXELS * tx.world_size
-    return ok
+    """(N,) bool over ``res.texels[atlas]``: the validator's rule
+    (`baker.validate.compared_texels`) with a wider gap: the texels both bakes treat the same
+    way, and (``emitter_gap``) at least EMITTER_GAP_TEXELS texel widths from every emitting
+    object's bounding box. Next to an emitter the irradiance changes by orders of magnitude
+    inside one texel, so the two bakers' sub-texel sampling decides the texel mean: on the
+    Cornell ceiling, 1 cm above the light's back, baker/Cycles over the texels 2, 3, 5, 10
+    widths away and beyond is +2.0, +1.2, +0.7, +0.4 % with Cycles at 512 spp (+2.2, +1.3,
+    +0.7, +0.4 % at 128), i.e. the difference sits in the first few texels and is not light
+    transport."""
+    return _validator_compared(res.scene, res.texels[atlas], EMITTER_GAP_TEXELS if emitter_gap else 0)
 
 
 def texel_values(res, ref, atlas: int = 0) -> tuple[np.ndarray, np.ndarray]:

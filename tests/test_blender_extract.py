@@ -66,7 +66,8 @@ def test_world_space_positions_and_normals(built):
         tp = s.triangle_positions()[s.object_triangles(i)].astype(np.float64)
         ng = np.cross(tp[:, 1] - tp[:, 0], tp[:, 2] - tp[:, 0])
         assert (np.einsum("ij,ij->i", ng, s.corner_normals[s.object_triangles(i), 0]) > 0).all()
-        np.testing.assert_allclose(s.corner_normals[s.object_triangles(i)], np.broadcast_to([0, 0, 1], (2, 3, 3)), atol=1e-6)
+        np.testing.assert_allclose(s.corner_normals[s.object_triangles(i)], np.broadcast_to([0, 0, 1], (2, 3, 3)),
+                                   atol=1e-6)
 
 
 def test_materials_emission_and_default(built):
@@ -104,7 +105,7 @@ def test_image_texture_orientation_colorspace_and_uv_map(built):
 
 def test_lights(built):
     _, s = built
-    L = {l.name: l for l in s.lights}
+    L = {light.name: light for light in s.lights}
     assert set(L) == {"L_point", "L_spot", "L_sun", "L_square", "L_rect", "L_disk", "L_ellipse"}
     p = L["L_point"]
     assert p.type == "POINT" and p.power == pytest.approx(100.0) and not p.soft_falloff
@@ -128,8 +129,8 @@ def test_lights(built):
     assert (d.shape, d.size, d.size_y) == ("ELLIPSE", pytest.approx(0.5), pytest.approx(1.0))
     e = L["L_ellipse"]
     assert (e.shape, e.size, e.size_y) == ("ELLIPSE", pytest.approx(0.5), pytest.approx(0.25))
-    for l in s.lights:
-        m = np.array(l.matrix)
+    for light in s.lights:
+        m = np.array(light.matrix)
         np.testing.assert_allclose(m[:3, :3].T @ m[:3, :3], np.eye(3), atol=1e-6)
 
 
@@ -262,7 +263,7 @@ def test_light_exposure_normalize_temperature(tmp_path):
     assert e.value.code == "E-BAD-LIGHT" and e.value.subject == 'light "bad"'
     bpy.data.objects.remove(bpy.data.objects["bad"])
     bpy.ops.wm.save_as_mainfile(filepath=str(tmp_path / "l.blend"))
-    L = {l.name: l for l in load_blend(tmp_path / "l.blend").lights}
+    L = {light.name: light for light in load_blend(tmp_path / "l.blend").lights}
     assert L["exp"].power == pytest.approx(10.0 * 2 ** 1.5)
     assert L["area_raw"].power == pytest.approx(10.0 * 0.5 * 2.0)  # energy per m^2
     assert L["sun_raw"].power == pytest.approx(2.0 * math.pi * math.sin(0.25) ** 2)

@@ -107,7 +107,7 @@ def test_bench_scene_is_reproducible(tmp_path, name):
 
 def test_bench_scene_contents():
     room = validate(load_blend(REPO / "blend_files" / "room_door_ajar.blend"))
-    assert {l.type for l in room.lights} == {"SUN"} and room.world.strength > 0
+    assert {light.type for light in room.lights} == {"SUN"} and room.world.strength > 0
     shell = [o for o in room.objects if o.name == "shell"]
     assert len(shell) == 1 and not shell[0].bake  # the outside is an occluder only
     lo, hi = room.positions.min(0), room.positions.max(0)
@@ -120,7 +120,7 @@ def test_bench_scene_contents():
 
     props = validate(load_blend(REPO / "blend_files" / "props_floor.blend"))
     assert 50 <= len(props.objects) - 1 <= 200
-    assert sorted(l.type for l in props.lights) == ["AREA", "SUN"]
+    assert sorted(light.type for light in props.lights) == ["AREA", "SUN"]
     assert props.world.color == (0, 0, 0) or props.world.strength == 0
 
 

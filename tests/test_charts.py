@@ -14,7 +14,8 @@ import _meshes  # noqa: E402
 from _meshes import CORNELL, XATLAS_MODELS, components, obj_scene, read_obj, scene_from_parts  # noqa: E402
 
 from baker import charts  # noqa: E402
-from baker.charts import _tri_area, _uv_area, build_atlas  # noqa: E402
+from baker.charts import _uv_area, build_atlas  # noqa: E402
+from baker.scene import triangle_areas  # noqa: E402
 from baker.errors import ChartError, InputError, SettingsError  # noqa: E402
 
 FIXTURE_CHARTS = {"cube": 6, "degenerate_edge": 1, "double_sided": 2, "duplicate_edge": 2,
@@ -46,7 +47,7 @@ def test_unwrap_alone_chart_counts_and_invariants(name):
     keep = (res["chart"][idx] >= 0).all(1)
     if keep.any():
         assert np.isclose(np.abs(_uv_area(res["uv"][idx[keep]])).sum(),
-                          _tri_area(p[t[keep]]).sum(), rtol=1e-3)
+                          triangle_areas(p[t[keep]]).sum(), rtol=1e-3)
 
 
 @pytest.mark.parametrize("name", sorted(set(FIXTURE_CHARTS) - {"zero_area_face"}))
@@ -68,7 +69,7 @@ def test_all_faces_degenerate_is_an_input_error():
 
 def test_default_density_gives_cornell_about_256_squared():
     scene = obj_scene(CORNELL)
-    area = _tri_area(scene.triangle_positions()).sum()
+    area = triangle_areas(scene.triangle_positions()).sum()
     assert 20 < area < 30
     tpu = charts.default_texels_per_unit(scene)
     assert np.isclose(area * tpu ** 2, 256 ** 2)
@@ -161,7 +162,7 @@ def test_small_objects_unwrap_no_finer_than_the_lightmap_needs(tmp_path):
     objects (the Cornell box's walls) keep the options they had."""
     (_, p, t), = read_obj(XATLAS_MODELS / "cube.obj")
     p = np.asarray(p, np.float64) * 0.1  # a 10-20 cm box
-    area = float(_tri_area(p[t]).sum())
+    area = float(triangle_areas(p[t]).sum())
     own = charts.UNWRAP_RESOLUTION / np.sqrt(area / 0.6)
     tpu = 4.0
     cap = charts.unwrap_density(area, tpu)

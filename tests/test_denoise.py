@@ -279,3 +279,23 @@ def test_dilate_fills_each_ring_from_the_texels_filled_before_it():
     assert np.allclose(out, ref, rtol=1e-6) and np.array_equal(out[filled], img[filled])
     flat, _ = dilate(img[..., 0], filled, 2)  # one channel, (H,W)
     assert np.allclose(flat, out[..., 0])
+
+
+def test_dilate_numpy_and_compiled_give_the_same_bits():
+    """post.dilate_numpy (no numba: what relight uses) and post.dilate_compiled (the numba loop)
+    fill the same gutters with the same bits, on random masks, shapes, channels and rings."""
+    from baker.post import dilate_compiled, dilate_numpy
+
+    rng = np.random.default_rng(11)
+    for trial in range(60):
+        h, w = (int(v) for v in rng.integers(1, 30, 2))
+        filled = rng.random((h, w)) > rng.random()
+        img = (rng.standard_normal((h, w, int(rng.integers(1, 5)))) * 10.0 ** rng.uniform(-3, 3))
+        img = img.astype(np.float32 if trial % 3 else np.float64)
+        if trial % 4 == 0:
+            img = img[..., 0]  # (H,W)
+        rings = int(rng.integers(0, 7))
+        a, ma = dilate_numpy(img, filled, rings)
+        b, mb = dilate_compiled(img, filled, rings)
+        assert a.dtype == b.dtype == np.float32 and a.shape == b.shape == img.shape
+        assert np.array_equal(ma, mb) and a.tobytes() == b.tobytes(), trial

@@ -5,9 +5,11 @@ import numpy as np
 import pytest
 
 import baker
+from baker.color import LUMA
 from baker.errors import SettingsError
 from baker.integrators import kernels as K
 from baker.integrators.guide import build
+from baker.scene import triangle_areas
 
 from conftest import CORNELL_OBJ
 
@@ -102,7 +104,7 @@ def test_guided_points_have_the_density_the_kernels_evaluate(cornell_guide):
     est, err = vals.sum() / scale, vals.std() * np.sqrt(60_000) / scale
     # the same integral by uniform points on every triangle that owns guided cells
     tris = np.unique(g.tri)
-    area = 0.5 * np.linalg.norm(np.cross(tri_pos[:, 1] - tri_pos[:, 0], tri_pos[:, 2] - tri_pos[:, 0]), axis=1)
+    area = triangle_areas(tri_pos)
     ref, ref_var = 0.0, 0.0
     m = 200_000
     for t in tris:
@@ -127,11 +129,10 @@ def test_guided_bake_estimates_the_same_lightmap():
     assert guided.manifest["stats"]["guide_cells"] > 0
     tx = plain.texels[0]
     obj = plain.scene.tri_object[tx.triangle[tx.valid]]
-    lum = np.array([0.2126, 0.7152, 0.0722])
     noise = {}
     for name, res in (("plain", plain), ("guided", guided)):
         f = res.films[0]
-        noise[name] = (f.mean() @ lum, f.variance_of_mean() @ lum ** 2)
+        noise[name] = (f.mean() @ LUMA, f.variance_of_mean() @ LUMA ** 2)
     for o, ob in enumerate(plain.scene.objects):
         sel = obj == o
         if sel.sum() < 20:
@@ -171,12 +172,11 @@ def test_guided_bake_with_world_and_a_bright_patch_is_unbiased():
     plain = baker.bake(scene, guide_depth=0, **kw)
     guided = baker.bake(scene, guide_depth=2, **kw)
     assert guided.manifest["stats"]["guide_cells"] > 0
-    lum = np.array([0.2126, 0.7152, 0.0722])
     tx = plain.texels[0]
     obj = plain.scene.tri_object[tx.triangle[tx.valid]]
     for o, name in enumerate(("floor", "shelf")):
         sel = obj == o
-        (a, va), (b, vb) = [(r.films[0].mean() @ lum, r.films[0].variance_of_mean() @ lum ** 2)
+        (a, va), (b, vb) = [(r.films[0].mean() @ LUMA, r.films[0].variance_of_mean() @ LUMA ** 2)
                             for r in (plain, guided)]
         z = (a[sel].sum() - b[sel].sum()) / np.sqrt(va[sel].sum() + vb[sel].sum())
         assert abs(z) < 4, (name, z, a[sel].sum(), b[sel].sum())

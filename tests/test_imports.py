@@ -143,12 +143,16 @@ def test_no_import_cycles():
     assert not cycles, "import cycles among baker modules:\n" + "\n".join(cycles)
 
 
+BASE = {"baker.errors", "baker.color", "baker.texels"}  # import no baker module at all
+
+
 def test_scene_is_the_bottom_layer():
-    """scene.py (the Scene dataclasses) imports only errors and leaf modules (ones that import
-    no baker module but errors)."""
+    """scene.py (the Scene dataclasses) imports only base modules and leaf modules (ones that
+    import no baker module but base ones)."""
     g = import_graph()
+    assert not [m for m in BASE if g[m]], {m: sorted(g[m]) for m in BASE}
     for dep in g["baker.scene"]:
-        assert g[dep] <= {"baker.errors"}, f"baker.scene imports {dep}, which imports {sorted(g[dep])}"
+        assert g[dep] <= BASE, f"baker.scene imports {dep}, which imports {sorted(g[dep])}"
 
 
 def _imported_by(code: str) -> set[str]:
@@ -161,18 +165,33 @@ def _imported_by(code: str) -> set[str]:
 HEAVY = ("numpy", "numba", "embreex", "xatlas", "scipy", "bpy", "tqdm")
 
 
-@pytest.mark.parametrize("argv", [["--help"], ["bake", "--help"]])
+@pytest.mark.parametrize("argv", [["--help"], ["bake", "--help"], ["validate", "--help"]])
 def test_help_imports_no_numpy(argv):
-    """``baker --help`` and ``baker bake --help`` answer before numpy would finish loading."""
+    """``baker --help``, ``baker bake --help`` and ``baker validate --help`` answer before numpy
+    would finish loading."""
     code = ("from baker.cli import main\n"
             f"try:\n    main({argv!r})\nexcept SystemExit:\n    pass")
     loaded = _imported_by(code)
     assert not [m for m in HEAVY if m in loaded]
 
 
+def test_validate_package_loads_its_parts_on_first_use():
+    """Importing baker.validate (which ``baker --help`` does, for ``baker.validate.cli``) loads
+    only its defaults; a name of its public API loads the module that holds it."""
+    loaded = _imported_by("import baker.validate.cli")
+    assert not [m for m in HEAVY if m in loaded]
+    assert not [m for m in loaded if m.startswith("baker.validate.") and m not in
+                ("baker.validate.cli", "baker.validate.defaults")]
+    loaded = _imported_by("from baker.validate import compared_texels")
+    assert "baker.validate.bake" in loaded and "baker.validate.run" not in loaded
+
+
 TRACER = ("embreex", "xatlas", "bpy", "baker.accel", "baker.charts", "baker.film",
           "baker.integrators.path", "baker.integrators.kernels", "baker.integrators.radiosity.tracing",
-          "baker.raster", "baker.lights", "baker.pipeline", "baker.validate")
+          "baker.raster", "baker.lights", "baker.pipeline",
+          # the validator; not its package, its cli or its defaults (every baker run loads those)
+          "baker.validate.bake", "baker.validate.reference", "baker.validate.stats",
+          "baker.validate.images", "baker.validate.report", "baker.validate.run")
 
 
 def test_transport_imports_no_tracer_and_no_jit():
@@ -181,8 +200,9 @@ def test_transport_imports_no_tracer_and_no_jit():
 
 
 def test_relight_imports_only_what_it_uses(tmp_path):
-    """``baker relight`` loads the transport, solves, denoises and writes: no ray tracing, no
-    charts, no Blender. (numba loads for `baker.post.dilate`, which fills the gutters.)"""
+    """``baker relight`` loads the transport, sums its stored solutions, denoises and writes:
+    no ray tracing, no charts, no Blender, and neither numba (`baker.post.dilate` is numpy
+    where numba is not loaded) nor scipy (no solve, no form factors to read)."""
     import baker
     from baker.scene import Light, Material, from_objects
 
@@ -198,3 +218,4 @@ def test_relight_imports_only_what_it_uses(tmp_path):
     assert (tmp_path / "x2" / "manifest.json").is_file()
     assert "baker.integrators.radiosity.transport" in loaded
     assert not [m for m in TRACER if m in loaded]
+    assert not [m for m in ("numba", "scipy") if m in loaded]

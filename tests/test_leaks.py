@@ -286,7 +286,9 @@ def test_jitter_covers_only_the_visible_footprint():
     rng = np.random.default_rng(5)
     r = np.repeat(np.flatnonzero(g.valid & ~g.moved), 64)
     jit = rng.random((len(r), 2))
-    under = lambda p: (np.abs(p[:, :2]) < 0.25 - 1e-3).all(1)
+    def under(p):
+        return (np.abs(p[:, :2]) < 0.25 - 1e-3).all(1)
+
     plain = under(raster.sample_points(scene, atlas, g.take(r), jit)[0])
     pos, _, _ = raster.TexelJitter(scene, atlas, accel.geo_normals, accel.extent).points(g, r, jit)
     accel.close()

@@ -136,7 +136,9 @@ def test_spherical_triangle_sampling_uniform_in_solid_angle():
 
     p0, p1, p2 = np.array([-0.3, -0.2, 0.5]), np.array([0.9, 0.1, 0.5]), np.array([0.1, 0.8, 0.5])
     rng = np.random.default_rng(7)
-    unit = lambda v: np.tile(v / np.linalg.norm(v), (N, 1))
+    def unit(v):
+        return np.tile(v / np.linalg.norm(v), (N, 1))
+
     d, omega = sample_spherical_triangle(unit(p0), unit(p1), unit(p2), rng.random((N, 2)))
     assert np.allclose(np.linalg.norm(d, axis=1), 1)
     q = d * (0.5 / d[:, 2])[:, None]  # hit points on the plane z = 0.5

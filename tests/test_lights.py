@@ -167,7 +167,7 @@ def test_light_selection_power_and_uniform_agree():
               Light("a", "AREA", (1, 1, 1), 50.0, mat4([1, 0, 1.0]), size=0.5)]
     sc = plane_scene(lights)
     both, se = estimate(sc, [[0.2, 0, 0]], samples=8192)
-    parts = [estimate(plane_scene([l]), [[0.2, 0, 0]], samples=8192) for l in lights]
+    parts = [estimate(plane_scene([light]), [[0.2, 0, 0]], samples=8192) for light in lights]
     total = sum(p[0][0, 0] for p in parts)
     total_se = np.sqrt(sum(p[1][0, 0] ** 2 for p in parts) + se[0, 0] ** 2)
     z_powered(both[0, 0], total_se, total)
@@ -267,7 +267,6 @@ def test_furnace():
 def test_textured_albedo_at_bounces():
     """A floor of albedo 1 lit by a sun; the ceiling texel above gets the floor's light times
     the floor's texture. Halving the texture halves the ceiling's indirect light."""
-    from dataclasses import replace
 
     sun = Light("sun", "SUN", (1, 1, 1), 1.0, mat4([0, 0, 5.0]))
     floor = quad("floor", (0, 0, 0), 50.0, material=0)

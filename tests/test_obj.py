@@ -5,7 +5,7 @@ import pytest
 
 from baker.errors import InputError
 from baker.obj import load_obj
-from baker.scene import Light, World, Camera, load, save, validate
+from baker.scene import Light, World, Camera, load, save, triangle_areas, validate
 
 from conftest import CORNELL_OBJ, XATLAS_MODELS
 
@@ -22,8 +22,7 @@ def test_cornell_box_objects_and_materials():
     # the light quad faces down, the floor up (OBJ is +Y up)
     assert s.corner_normals[s.objects[-1].tri_start, 0, 1] < -0.99
     assert s.corner_normals[0, 0, 1] > 0.99
-    p = s.triangle_positions().astype(np.float64)
-    area = 0.5 * np.linalg.norm(np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]), axis=1).sum()
+    area = triangle_areas(s.triangle_positions()).sum()
     assert 25 < area < 28
 
 

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 import baker
+from baker.color import LUMA
 from baker.errors import BakeError, InputError, SettingsError, OutputError
 from baker.io import read_exr
 from baker.scene import Light, Material, from_objects
@@ -194,9 +195,9 @@ def test_adaptive_sampling_spends_samples_where_noise_is(tmp_path):
     assert np.mean(err[judged] <= 0.05 * 1.5) > 0.8
     # unbiased: the atlas total agrees with a fixed-sample bake, within the noise of both
     full = baker.bake(CORNELL_OBJ, samples=256, **kw)
-    lum = np.array([0.2126, 0.7152, 0.0722])
-    ta, tf = a.films[0].mean() @ lum, full.films[0].mean() @ lum
-    se = np.sqrt((a.films[0].variance_of_mean() @ lum ** 2).sum() + (full.films[0].variance_of_mean() @ lum ** 2).sum())
+    ta, tf = a.films[0].mean() @ LUMA, full.films[0].mean() @ LUMA
+    se = np.sqrt((a.films[0].variance_of_mean() @ LUMA ** 2).sum()
+                 + (full.films[0].variance_of_mean() @ LUMA ** 2).sum())
     assert abs(ta.sum() - tf.sum()) < 4 * se, (ta.sum(), tf.sum(), se)
     b = baker.bake(CORNELL_OBJ, adaptive_error=0.05, min_samples=16, samples=256, threads=1, **kw)
     assert np.array_equal(a.lightmaps[0], b.lightmaps[0])
@@ -247,7 +248,8 @@ def test_furnace_through_the_whole_pipeline():
     m = f.mean()[:, 0]
     se = np.sqrt(f.variance_of_mean()[:, 0])
     z = (m - 2.0) / se
-    assert np.abs(z).max() < 5.5, f"worst texel {m[np.abs(z).argmax()]:.3f} (|z| = {np.abs(z).max():.1f})"  # Sidak over 7776 texels
+    # Sidak over 7776 texels
+    assert np.abs(z).max() < 5.5, f"worst texel {m[np.abs(z).argmax()]:.3f} (|z| = {np.abs(z).max():.1f})"
     assert abs(m.mean() - 2.0) < 4 * np.sqrt((se ** 2).sum()) / len(m) + 2e-3
 
 

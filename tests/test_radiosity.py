@@ -11,9 +11,11 @@ import numpy as np
 import pytest
 
 import baker
-from baker.integrators.radiosity import Transport, solve
+from baker.color import LUMA
+from baker.integrators.radiosity import solve
 from baker.relight import relight
 from baker.scene import Light, Material, from_objects
+from baker.validate import compared_texels
 
 from _scenes import box_inside, mat4, quad
 from conftest import CORNELL_OBJ, z_within
@@ -239,7 +241,7 @@ def test_relight_double_and_zero(tmp_path, monkeypatch):
     measured by scripts/bench.py --checks.)"""
     sc = two_lights()
     out = tmp_path / "bake"
-    res = baker.bake(sc, out=out, method="radiosity", samples=32, bounces=4, texels_per_unit=16)
+    baker.bake(sc, out=out, method="radiosity", samples=32, bounces=4, texels_per_unit=16)
     m = json.loads((out / "manifest.json").read_text())
     assert m["transport"] == "transport.npz" and (out / "transport.npz").is_file()
     assert [e["name"] for e in m["emitters"]] == ["A", "B"]
@@ -290,26 +292,10 @@ def test_bad_radiosity_settings():
 
 # ----------------------------------------------------------------------------- Cornell box
 
-LUMA = np.array([0.2126, 0.7152, 0.0722])
-
-
-def _compared(res):
-    """Texels both estimators treat alike and not within two texels of the emitter (as
-    tests/test_cycles_cornell.py does)."""
-    tx = res.texels[0]
-    sc = res.scene
-    em = sc.triangle_emission().max(axis=1) > 0
-    pts = sc.triangle_positions()[em].reshape(-1, 3)
-    lo, hi = pts.min(0), pts.max(0)
-    p = tx.position.astype(np.float64)
-    gap = np.linalg.norm(np.maximum(0, np.maximum(lo - p, p - hi)), axis=1)
-    return tx.valid & ~tx.moved & tx.center_inside & (tx.coverage > 0.999) & (gap >= 2 * tx.world_size)
-
-
 def _per_object(res, ref, ref_var=None):
     """{object: (bias, relative RMSE corrected for the reference's noise, n)}."""
     tx = res.texels[0]
-    ok = _compared(res)
+    ok = compared_texels(res.scene, tx)  # the validator's texels
     b = res.lightmaps[0].reshape(-1, 3)[tx.pixel].astype(np.float64) @ LUMA
     c = ref.reshape(-1, 3)[tx.pixel].astype(np.float64) @ LUMA
     v = np.zeros_like(c) if ref_var is None else ref_var.reshape(-1)[tx.pixel]
@@ -374,3 +360,52 @@ def test_default_solve_reaches_the_infinite_bounce_answer():
     z_within(v[:, 0].mean(), np.hypot(se, 1e-3 * Le / (1 - rho)), Le / (1 - rho))
     r = res.stats["radiosity"]["residuals"]
     assert 1e-6 < r[-1] < 1e-4 * 0.15, r[-1]  # stopped on the series' rest, r[-1] / (1 - 0.9)
+
+
+def test_relight_is_a_sum_of_the_stored_per_emitter_solutions(tmp_path, monkeypatch):
+    """A bake stores each emitter's solution (transport.npz): relighting sums them -- no solve
+    (the solvers raise during the relight) -- and the sum is the re-solve's answer up to
+    float32 rounding; the bake's own values come back bit for bit at strengths 1. A transport
+    without them (version 1) is still relit, by a solve."""
+    from baker.integrators.radiosity import solver as S
+    from baker.integrators.radiosity import Transport
+
+    sc = two_lights()
+    out = tmp_path / "bake"
+    baker.bake(sc, out=out, method="radiosity", samples=16, bounces=6, texels_per_unit=12,
+               tolerance=1e-12)  # no early stop: a re-solve runs the same iterations
+    full = Transport.load(out / "transport.npz")
+    assert full.values is not None and full.emitter_values.shape == (2, len(full.texel_pixel), 3)
+    lean = Transport.load(out / "transport.npz", form_factors=False)
+    assert lean.F is None and lean.G is None and lean.D is None and lean.solves_by_sum()
+    assert np.array_equal(lean.relit_values([1.0, 1.0])[0], full.values)
+    for s in ([2.0, 0.5], [0.0, 3.0], [1.0, 0.0]):
+        got, res = lean.relit_values(s)
+        ref, _ = full.texel_values(s)
+        assert res == [] and np.allclose(got, ref, rtol=1e-5, atol=1e-7 * np.abs(ref).max()), s
+
+    def no_solve(*a, **kw):
+        raise AssertionError("relight solved where the stored solutions add up")
+
+    monkeypatch.setattr(S, "solve", no_solve)
+    monkeypatch.setattr(S, "solve_each", no_solve)
+    m = relight(out, {"A": 2.0, "B": 0.5}, out=tmp_path / "sum")
+    monkeypatch.undo()
+    assert m["relight"]["solved"] is False and m["relight"]["iterations"] == 0
+    # an old transport (no stored solutions) is solved again, to the same light
+    old = tmp_path / "old"
+    old.mkdir()
+    for f in out.iterdir():
+        if f.name != "transport.npz":
+            (old / f.name).write_bytes(f.read_bytes())
+    z = dict(np.load(out / "transport.npz"))
+    for k in ("values", "emitter_values"):
+        z.pop(k)
+    z["version"] = np.array(1)
+    np.savez(old / "transport.npz", **z)
+    m = relight(old, {"A": 2.0, "B": 0.5}, out=tmp_path / "old2")
+    assert m["relight"]["solved"] is True and m["relight"]["iterations"] > 0
+    from baker.io import read_exr
+
+    a, b = read_exr(tmp_path / "sum" / "lightmap_00.exr"), read_exr(tmp_path / "old2" / "lightmap_00.exr")
+    assert np.allclose(a, b, rtol=1e-4, atol=1e-6 * a.max())

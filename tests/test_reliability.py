@@ -15,7 +15,7 @@ import pytest
 
 from baker.scene import World, load, save
 
-from conftest import CORNELL_OBJ, REPO, have_bpy
+from conftest import CORNELL_OBJ, have_bpy
 
 BAD = Path(__file__).parent / "fixtures" / "bad"
 

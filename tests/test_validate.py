@@ -8,7 +8,6 @@ reference, so only the lightmapped camera render runs again.
 from __future__ import annotations
 
 import json
-import os
 import shutil
 import subprocess
 import time
@@ -228,6 +227,23 @@ def test_cli_has_validate_and_bake_validate():
     a = p.parse_args(["validate", "out", "--spp", "64", "--fail-bias", "0.05", "--time-budget", "60"])
     assert a.spp == 64 and a.fail_bias == 0.05 and a.time_budget == 60
     assert p.parse_args(["bake", "--validate"]).validate is True
+
+
+def test_package_re_exports_every_public_name():
+    """``from baker import validate as V; V.name`` works for every name of the package's
+    ``__all__`` (loaded from its module on first use), ``__all__`` is the defaults plus the
+    lazily loaded names, and each comes from the module that holds it."""
+    from baker.validate import defaults
+
+    assert len(V.__all__) == len(set(V.__all__))
+    light = [n for n in V.__all__ if n not in V._MODULE_OF]
+    assert all(getattr(V, n) is getattr(defaults, n) for n in light)
+    assert set(V.__all__) == set(light) | set(V._MODULE_OF)
+    for name, module in V._MODULE_OF.items():
+        assert getattr(V, name) is getattr(__import__(f"baker.validate.{module}", fromlist=["_"]), name)
+    assert V.asdict(V.Thresholds())["bias"] == V.FAIL_BIAS  # dataclasses.asdict, as before
+    with pytest.raises(AttributeError):
+        V.no_such_name  # noqa: B018
 
 
 # ----------------------------------------------------------------------------- Cornell box
@@ -506,8 +522,8 @@ def test_report_opens_in_headless_chromium(good, tmp_path):
         dom = subprocess.run([exe, *flags, "--dump-dom", probe.as_uri()], capture_output=True,
                              text=True, timeout=120).stdout
         shot = tmp_path / "report.png"
-        subprocess.run([exe, *flags, f"--screenshot={shot}", "--window-size=1400,1000", (folder / "report.html").as_uri()],
-                       capture_output=True, timeout=120)
+        subprocess.run([exe, *flags, f"--screenshot={shot}", "--window-size=1400,1000",
+                        (folder / "report.html").as_uri()], capture_output=True, timeout=120)
     finally:
         probe.unlink()
     assert 'data-probe="done"' in dom

@@ -47,7 +47,7 @@ def test_cli_default_scene_without_bpy(tmp_path):
 
 
 def test_blend_input_without_bpy_is_a_clear_error(tmp_path):
-    r = run_py("from baker.cli import main; sys.exit(main(['bake', " + repr(str(REPO / "blend_files" / "cornell_box.blend")) + "]))",
-               tmp_path)
+    blend = repr(str(REPO / "blend_files" / "cornell_box.blend"))
+    r = run_py(f"from baker.cli import main; sys.exit(main(['bake', {blend}]))", tmp_path)
     assert r.returncode == 2
     assert r.stderr.startswith("baker: error[E-NO-BPY]") and "pip install" in r.stderr

@@ -1,6 +1,6 @@
 """The Cycles reference: bake Cycles' Diffuse pass (Color off) into the lightmap UVs.
 
-The texel convention is DESIGN.md's: outgoing radiance = albedo x texel for a Lambertian
+The texel convention is the README's ("How to read a lightmap"): outgoing radiance = albedo x texel for a Lambertian
 surface, which is exactly what Cycles' Diffuse bake gives with the Color contribution off.
 Every material is reduced to a Diffuse BSDF of its base colour (image texture kept) plus its
 emission, so the reference sees the same scene as baker's integrators.
@@ -31,7 +31,7 @@ def bake_diffuse(blend_path: str | Path, atlas_sizes: list[tuple[int, int]], *,
                  uv_layer: str = LIGHTMAP_UV, threads: int | None = None,
                  max_bounces: int | None = None) -> list[np.ndarray]:
     """Bake Cycles' Diffuse pass of a lightmapped .blend; one (H, W, 3) float32 image per atlas
-    (linear, row 0 = top, texel = irradiance / pi in DESIGN.md's convention).
+    (linear, row 0 = top, texel = irradiance / pi, the README's convention).
 
     atlas_sizes:     (width, height) of each atlas
     atlas_of_object: {object name: atlas index} of the objects to bake; default: every
@@ -181,17 +181,24 @@ def _reduced_material(bpy, mat):
     if img_node is not None and img_node.image is not None:
         tex = copy_texture_node(nt, img_node)
         nt.links.new(tex.outputs["Color"], diffuse.inputs["Color"])
-    shader_out = diffuse.outputs["BSDF"]
-    if max(emission) > 0:
-        em = nt.nodes.new("ShaderNodeEmission")
-        em.inputs["Color"].default_value = (*emission, 1.0)
-        em.inputs["Strength"].default_value = 1.0
-        add = nt.nodes.new("ShaderNodeAddShader")
-        nt.links.new(diffuse.outputs["BSDF"], add.inputs[0])
-        nt.links.new(em.outputs["Emission"], add.inputs[1])
-        shader_out = add.outputs["Shader"]
-    nt.links.new(shader_out, out.inputs["Surface"])
+    nt.links.new(add_emission(nt, diffuse.outputs["BSDF"], emission), out.inputs["Surface"])
     return m
+
+
+def add_emission(nt, shader, emission):
+    """The node output to render: ``shader`` (an output, or None) plus an Emission of colour
+    ``emission`` at strength 1, where that colour is not black."""
+    if max(emission) <= 0:
+        return shader
+    em = nt.nodes.new("ShaderNodeEmission")
+    em.inputs["Color"].default_value = (*emission, 1.0)
+    em.inputs["Strength"].default_value = 1.0
+    if shader is None:
+        return em.outputs["Emission"]
+    add = nt.nodes.new("ShaderNodeAddShader")
+    nt.links.new(shader, add.inputs[0])
+    nt.links.new(em.outputs["Emission"], add.inputs[1])
+    return add.outputs["Shader"]
 
 
 def new_node_material(bpy, name: str):

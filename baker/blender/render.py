@@ -19,8 +19,8 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import BlenderError, InputError
-from .cycles import (_configure_cycles, _reduced_material, copy_texture_node, material_parts,
-                     new_node_material)
+from .cycles import (_configure_cycles, _reduced_material, add_emission, copy_texture_node,
+                     material_parts, new_node_material)
 from .extract import (BAKE_PROP, GEOMETRY_TYPES, LIGHTMAP_UV, open_blend,
                       quiet_stdout, render_visible_objects)
 
@@ -236,17 +236,7 @@ def _emission_material(bpy, mat, lightmap):
         em.inputs["Strength"].default_value = 1.0
         nt.links.new(mul.outputs["Result"], em.inputs["Color"])
         shader = em.outputs["Emission"]
-    if max(emission) > 0:
-        own = nt.nodes.new("ShaderNodeEmission")
-        own.inputs["Color"].default_value = (*emission, 1.0)
-        own.inputs["Strength"].default_value = 1.0
-        if shader is None:
-            shader = own.outputs["Emission"]
-        else:
-            add = nt.nodes.new("ShaderNodeAddShader")
-            nt.links.new(shader, add.inputs[0])
-            nt.links.new(own.outputs["Emission"], add.inputs[1])
-            shader = add.outputs["Shader"]
+    shader = add_emission(nt, shader, emission)
     if shader is None:  # not baked, not emissive: black (it only occludes)
         em = nt.nodes.new("ShaderNodeEmission")
         em.inputs["Color"].default_value = (0.0, 0.0, 0.0, 1.0)

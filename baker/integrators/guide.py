@@ -17,7 +17,7 @@ cell (``owner``). A point of triangle t in cell c therefore has area density
 ``prob[o, c] * jac[t]`` (``jac``: cells per square metre of t) when ``owner[c] == t``, else 0
 -- what the kernels evaluate for cosine bounces that hit a guided cell (`kernels._guide_pdf`).
 
-The cells come from a short direct-light pilot (`pipeline._plan_guide`): reflected radiance
+The cells come from a short direct-light pilot (`path_bake.plan_guide`): reflected radiance
 albedo x (E/pi) of each texel, the leak guard's invalid texels included (the ceiling hidden
 above a light is the brightest surface of all), over the texels brighter than ``CONTRAST``
 times the scene's area-weighted mean. Each object weighs them by power times an unoccluded
@@ -26,9 +26,11 @@ an object that sees none is not guided. Guiding stops after ``depth`` vertices: 
 bounce that finds no bright cell carries a factor up to 1/alpha, and paths that stay long in
 a cavity (the gap above the light) would compound it.
 
-Measured on the Cornell box (256 spp, noise of the compared texels): walls 0.14 -> 0.095
-relative error, the whole box 0.135 -> 0.111, in 10 % less time (guided rays that find
-their point hidden end the path).
+Guiding helps where one bright surface lights the rest: on the Cornell box (256 spp, noise of
+the compared texels) the walls' relative error is 0.095 guided against 0.14 unguided, the whole
+box's 0.111 against 0.135, in 10 % less time (guided rays that find their point hidden end
+the path). It is off by default (``--guide-depth 0``) because on the room and the props floor
+it makes the bake noisier.
 """
 
 from __future__ import annotations
@@ -36,6 +38,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+
+from ..color import LUMA
 
 CONTRAST = 4.0  # a cell is guided when brighter than this many times the mean radiance
 PILOT_SAMPLES = 8
@@ -116,14 +120,13 @@ def build(scene, atlas, texel_sets, radiance, depth: int = 2,
 
     C = int(offsets[-1])
     owner = np.full(C, -1, np.int64)
-    lum_w = np.array([0.2126, 0.7152, 0.0722])
     flat_cells, flat_lum, flat_area, flat_pos = [], [], [], []
     for tx, rad in zip(texel_sets, radiance):
         cells = offsets[tx.atlas] + tx.pixel.astype(np.int64)
         owner[cells] = tx.triangle
         tri = tx.triangle
         flat_cells.append(cells)
-        flat_lum.append(np.asarray(rad, np.float64) @ lum_w)
+        flat_lum.append(np.asarray(rad, np.float64) @ LUMA)
         flat_area.append(np.where(jac[tri] > 0, tx.coverage / np.maximum(jac[tri], 1e-300), 0.0))
         flat_pos.append(tx.position.astype(np.float64))
     if not flat_cells:
@@ -144,11 +147,11 @@ def build(scene, atlas, texel_sets, radiance, depth: int = 2,
 
     # each receiving object's share of each cell: the cell's power times an unoccluded form
     # factor to the object's triangles (so cells behind it, or in its own plane, get none)
-    O = len(scene.objects)
-    weight = np.zeros((O, bright.size))
+    n_obj = len(scene.objects)
+    weight = np.zeros((n_obj, bright.size))
     centre = p.mean(axis=1)
     tri_object = np.asarray(scene.tri_object, np.int64)
-    for o in range(O):
+    for o in range(n_obj):
         tris = np.flatnonzero(tri_object == o)
         for chunk in np.array_split(tris, max(1, tris.size // 256)):
             d = k_pos[None, :, :] - centre[chunk, None, :]  # receiver -> cell
@@ -166,8 +169,12 @@ def build(scene, atlas, texel_sets, radiance, depth: int = 2,
     cand[k_cell] = np.arange(bright.size)
     local = k_cell - base[k_tri]
     x, y = local % width[k_tri], local // width[k_tri]
-    c64 = lambda a: np.ascontiguousarray(a, np.float64)
-    i64 = lambda a: np.ascontiguousarray(a, np.int64)
+    def c64(a):
+        return np.ascontiguousarray(a, np.float64)
+
+    def i64(a):
+        return np.ascontiguousarray(a, np.int64)
+
     return Guide(base=i64(base), width=i64(width), height=i64(height), q=c64(q), jac=c64(jac),
                  corner_pos=c64(p), tri_object=i64(tri_object), owner=i64(owner), cand=i64(cand),
                  prob=c64(prob), cdf=c64(cdf), alpha=c64(alpha), tri=i64(k_tri), x=i64(x),

@@ -27,13 +27,15 @@ from dataclasses import dataclass, replace
 import numpy as np
 from numba import njit
 
-POINT, SPOT, SUN, AREA, TRIANGLE = range(5)
+from ..lights import AREA, POINT, SPOT, SUN, TRIANGLE  # the light table's kinds
+from ..sampling import SOLID_ANGLE_MIN, SOLID_ANGLE_NEAR
+
 PI = math.pi
 JIT = dict(nogil=True, cache=True, fastmath=False, error_model="numpy")
 # per-vertex helpers and the stage loops (they allocate nothing: a stage's work arrays come
 # from its wrapper): without numba's reference counting, since the count updates on every
-# array passed to a helper cost more than most helpers' own work (a light selection: 58 ->
-# 12 ns; the HDRI's next-event estimation 400 -> 330 ns per vertex)
+# array passed to a helper cost more than most helpers' own work (a light selection is a few
+# comparisons; with counting, most of its time would be the counts)
 HELPER = dict(JIT, _nrt=False)
 
 
@@ -51,9 +53,8 @@ def _i64(a):
 
 # columns of the packed light table (one row per LightSampler entry): a few arrays, because
 # every array passed to a helper is several machine words copied per call (and, with reference
-# counting, a count round trip); with the sampler's thirty arrays that cost more than the
-# sampling itself (next-event estimation on the props floor: 550 -> 200 ns per vertex, then
-# 90 ns with the helpers compiled without reference counting)
+# counting, a count round trip); with the sampler's thirty arrays that would cost more than
+# the sampling itself
 RAD, POS, AXIS, EX, EY = 0, 3, 6, 9, 12  # (3 columns each)
 RADIUS, COS_HALF, SMOOTH_INV, SX, SY, AREA_, PMF, CDF, LUM, TPMF, TCDF = range(15, 26)
 NF = 26
@@ -352,9 +353,6 @@ def _env_sample(mode, func, marg, cond, from_map, u0, u1):
 
 
 # ----------------------------------------------------------------------------- lights
-
-SOLID_ANGLE_MIN = 1e-4  # as baker.sampling.SOLID_ANGLE_MIN
-SOLID_ANGLE_NEAR = 16.0  # as baker.sampling.SOLID_ANGLE_NEAR
 
 
 @njit(**HELPER)

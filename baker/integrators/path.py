@@ -93,7 +93,8 @@ class PathIntegrator:
         emissive triangles): the first vertex is the texel's direct light, which the denoiser
         keeps nearly raw, and splitting one sample between a sun and an area light costs the
         area light's soft shadows half their samples (props floor at 128 paths, against
-        converged Cycles: raw 2.72 -> 2.54 %, denoised 1.99 -> 1.77 % RMSE, for 22 % more rays)."""
+        converged Cycles: raw 2.54 % RMSE with every light against 2.72 % with one, denoised
+        1.77 % against 1.99 %, for 22 % more rays)."""
         a = self.lights.num_analytic
         groups = a + (len(self.lights.emissive_triangles) > 0)
         return a if 0 < a <= ALL_LIGHTS_MAX and groups >= 2 else 0

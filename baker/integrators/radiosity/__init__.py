@@ -1,7 +1,7 @@
 """Radiosity for lightmap texels: Monte Carlo form factors, a sparse linear solve, relighting.
 
-Quantities (DESIGN.md's texel convention): a texel stores t = E / pi, the outgoing radiance
-of a Lambertian surface is B = emission + albedo x t, and
+Quantities (the texel convention of README.md, "How to read a lightmap"): a texel stores
+t = E / pi, the outgoing radiance of a Lambertian surface is B = emission + albedo x t, and
 
     t_i = sum_j F_ij B_j + sky_i + direct_i
 
@@ -61,18 +61,24 @@ same result as the matrix) and gathers the previous iteration's texels; no trans
 so such a bake cannot be relit (a manifest warning says so).
 
 Relighting (`baker relight`, baker/relight.py): `Transport` holds F, patch albedo and area, the
-per-emitter D (texel resolution), the source -> patch map and the texels' pixels; `Transport.
-texel_values(scales)` re-solves for new strengths without tracing a ray.
+per-emitter D (texel resolution), the source -> patch map and the texels' pixels, and the
+solved texel values: the bake's, and (with more than one emitter) each emitter's alone
+(`solver.solve_each`, after the combined solve). The light being linear in the strengths,
+`Transport.relit_values(scales)` is a weighted sum of those -- no ray, no solve;
+`Transport.texel_values(scales)` re-solves (for transports that hold no solutions, written
+by an older baker). Cost to the bake (Cornell box, 1 emitter): no further solve, +0.83 MB on a 42.5 MB
+transport.npz; per further emitter, one more right-hand side in the Jacobi products and
++12 bytes a texel.
 
-Modules: `settings` (RadiositySettings), `solver` (solve), `transport` (Transport, the
-transport.npz file), `emitters` (per-emitter views), `tracing` (the bake). Relight imports only
-`transport` and `solver`; the package imports each name's module on first use, so the tracer
-(Embree, numba) loads only for a bake.
+Modules: `settings` (RadiositySettings), `solver` (solve, solve_each), `transport` (Transport,
+the transport.npz file), `emitters` (per-emitter views), `tracing` (the bake). Relight imports
+only `transport` (numpy; scipy and `solver` only for a transport it must solve); the package
+imports each name's module on first use, so the tracer (Embree, numba) loads only for a bake.
 """
 
 from __future__ import annotations
 
-__all__ = ["SOLVERS", "RadiositySettings", "solve", "TRANSPORT_FILE", "TRANSPORT_FORMAT",
+__all__ = ["SOLVERS", "RadiositySettings", "solve", "solve_each", "TRANSPORT_FILE", "TRANSPORT_FORMAT",
            "Transport", "texel_image", "build_emitters", "RadiosityIntegrator",
            "RadiosityResult", "bake_radiosity"]
 
@@ -83,7 +89,7 @@ def __getattr__(name: str):
     it does not ask for."""
     if name in ("SOLVERS", "RadiositySettings"):
         from . import settings as module
-    elif name == "solve":
+    elif name in ("solve", "solve_each"):
         from . import solver as module
     elif name in ("TRANSPORT_FILE", "TRANSPORT_FORMAT", "Transport", "texel_image"):
         from . import transport as module

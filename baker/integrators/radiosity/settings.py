@@ -7,20 +7,22 @@ import math
 from dataclasses import dataclass
 
 from ...errors import SettingsError
-from ...settings import MAX_BOUNCES
+from ...settings import DEFAULT_SAMPLES, FIELDS, MAX_BOUNCES, default
 
-SOLVERS = ("jacobi", "gauss-seidel", "progressive")
+SOLVERS = FIELDS["solver"].choices  # the settings table's: one list for the CLI and the solver
 
 
 @dataclass(frozen=True)
 class RadiositySettings:
-    samples: int = 64          # rays (and next-event samples) per texel
+    # defaults: the settings table's (baker/settings.py)
+    samples: int = DEFAULT_SAMPLES["radiosity"]  # rays (and next-event samples) per texel
     bounces: int = MAX_BOUNCES  # most Jacobi iterations (0: first bounce only); ends at tolerance
-    seed: int = 0
-    solver: str = "jacobi"     # jacobi | gauss-seidel | progressive
-    tolerance: float = 1e-4    # relative residual at which a solver stops
-    memory_limit: float = 2e9  # bytes for the transport; above it: larger patches, then matrix-free
-    patch_size: int = 0        # texel block side; 0: automatic (1 if it fits)
+    seed: int = default("seed")
+    solver: str = default("solver")  # jacobi | gauss-seidel | progressive
+    tolerance: float = default("tolerance")  # relative residual at which a solver stops
+    memory_limit: float = default("memory_limit")  # bytes for the transport; above it: larger
+    # patches, then matrix-free
+    patch_size: int = default("patch_size")  # texel block side; 0: automatic (1 if it fits)
 
     def check(self) -> "RadiositySettings":
         def bad(name, msg, fix):
@@ -40,7 +42,5 @@ class RadiositySettings:
     @classmethod
     def from_bake(cls, cfg) -> "RadiositySettings":
         return cls(samples=int(cfg.samples), bounces=int(cfg.max_bounces), seed=int(cfg.seed),
-                   solver=getattr(cfg, "solver", "jacobi"),
-                   tolerance=float(getattr(cfg, "tolerance", 1e-4)),
-                   memory_limit=float(getattr(cfg, "memory_limit", 2e9)),
-                   patch_size=int(getattr(cfg, "patch_size", 0))).check()
+                   solver=cfg.solver, tolerance=float(cfg.tolerance),
+                   memory_limit=float(cfg.memory_limit), patch_size=int(cfg.patch_size)).check()

@@ -6,11 +6,11 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 
+from ...color import LUMA
 from ...errors import SettingsError
 from ...settings import MAX_BOUNCES
 from .settings import SOLVERS
 
-LUMA = np.array([0.2126, 0.7152, 0.0722])
 MAX_SWEEPS = 1000
 
 
@@ -96,3 +96,59 @@ def solve(F, rho: np.ndarray, d: np.ndarray, area: np.ndarray, *, solver: str = 
         return t, res
     raise SettingsError(f"unknown radiosity solver {solver!r}", subject="solver",
                         fix=f"use one of {', '.join(SOLVERS)}", code="E-SETTINGS")
+
+
+EMITTERS_PER_PASS = 8  # right-hand sides per sparse product in `solve_each` (memory: 3 x 3 x 8
+# dense (P,) float64 columns at once)
+
+
+def solve_each(F, rho: np.ndarray, d: np.ndarray, area: np.ndarray, *, solver: str = "jacobi",
+               bounces: int = MAX_BOUNCES, tolerance: float = 1e-4,
+               at_least: int = 0) -> tuple[np.ndarray, list[int]]:
+    """`solve` for each of E right-hand sides d (E,P,3) apart: (t (E,P,3) float64, iterations
+    each got).
+
+    Jacobi solves them side by side (one sparse product per iteration for up to
+    EMITTERS_PER_PASS of them: F is read once for all) and runs ``at_least`` iterations (the
+    combined solve's count: then sum_e t_e is the combined solve's t, up to rounding, since
+    k Jacobi iterations are linear in d), and on until every one of them has its own bounces
+    left below ``tolerance`` (or ``bounces`` are done): any non-negative mix of them is then
+    within ``tolerance`` too. The other solvers solve each to ``tolerance`` with `solve`."""
+    d = np.asarray(d, np.float64)
+    E, P = d.shape[0], d.shape[1]
+    if solver != "jacobi":
+        out, its = np.empty_like(d), []
+        for e in range(E):
+            out[e], res = solve(F, rho, d[e], area, solver=solver, bounces=bounces, tolerance=tolerance)
+            its.append(len(res))
+        return out, its
+    rho = np.asarray(rho, np.float64)
+    area = np.asarray(area, np.float64)
+    out = d.copy()
+    its = [0] * E
+    if bounces <= 0 or F.nnz == 0 or E == 0:
+        return out, its
+    F = sp.csr_matrix(F, dtype=np.float64) if F.dtype != np.float64 else sp.csr_matrix(F)
+    for lo in range(0, E, EMITTERS_PER_PASS):
+        hi = min(lo + EMITTERS_PER_PASS, E)
+        k = hi - lo
+        rho_k = np.tile(rho, (1, k))
+        t = d[lo:hi].transpose(1, 0, 2).reshape(P, 3 * k)  # (P, 3k): emitter-major columns
+        step = F @ (rho_k * t)
+        res: list[list[float]] = [[] for _ in range(k)]
+        done = np.array([not d[e].any() for e in range(lo, hi)])  # nothing to solve
+        n = 0
+        for it in range(int(bounces)):
+            n = it + 1
+            t += step
+            step = F @ (rho_k * step)
+            for j in range(k):
+                if not done[j]:
+                    sl = slice(3 * j, 3 * j + 3)
+                    res[j].append(_norm(step[:, sl], area) / max(_norm(t[:, sl], area), 1e-300))
+                    done[j] = n >= at_least and _series_rest(res[j]) < tolerance
+            if done.all() and n >= at_least:
+                break
+        out[lo:hi] = t.reshape(P, k, 3).transpose(1, 0, 2)
+        its[lo:hi] = [n] * k
+    return out, its

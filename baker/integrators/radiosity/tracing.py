@@ -14,18 +14,19 @@ from ...errors import Cancelled
 from ...film import Film
 from ...raster import TexelJitter
 from ...sampling import TexelSampler, power_heuristic, sample_triangle
+from ...scene import triangle_areas
 from ...shading import interpolate, shading_normal
 from ..path import FastPathIntegrator, SurfacePoints
 from .emitters import build_emitters
 from .settings import RadiositySettings
-from .solver import _norm, _series_rest, solve
+from .solver import _norm, _series_rest
 from .transport import Transport, _indirect, texel_image
 
 DIMS = 16  # jitter (2), then at the source and at the hit: light select + uv (3), world uv (2), cosine ray (2)
 RAYS_PER_CHUNK = 1 << 17
 MAX_FALLBACK_ROUNDS = 8
 BILINEAR = False  # bilinear hit lookup: smoother, but leaks light across sharp edges (a
-# ceiling next to a light hung just under it measured +0.7 % brighter than nearest)
+# ceiling next to a light hung just under it reads +0.7 % brighter than with nearest)
 NEAREST_TEXEL = 2.5  # texels: a hit pixel with no texel takes the nearest one this close
 PATCH_SIZES = (1, 2, 4, 8, 16)
 
@@ -62,7 +63,7 @@ class RadiosityIntegrator:
         self.emission = scene.triangle_emission().astype(np.float64)
         self.geo = accel.geo_normals.astype(np.float64)
         self.jitter = TexelJitter(scene, atlas, accel.geo_normals, accel.extent)
-        self.tri_area = _tri_areas(scene)
+        self.tri_area = triangle_areas(scene.triangle_positions())
         self._texel_sources()
 
     # ------------------------------------------------------------------ sources and patches
@@ -140,7 +141,8 @@ class RadiosityIntegrator:
         P = n if k <= 1 else max(1, int(np.ceil(n / (k * k) * 1.3)))  # blocks cut by charts
         nnz = n * R if k <= 1 else P * min(R * k * k, P)
         fallback = 2 * self.scene.num_triangles * 8
-        return int(2 * 8 * nnz + 8 * P + E * n * 3 * 4 + n * 80 + fallback)
+        solved = (E + 1 if E > 1 else 1) * n * 3 * 4  # the stored solutions (relighting)
+        return int(2 * 8 * nnz + 8 * P + E * n * 3 * 4 + n * 80 + fallback + solved)
 
     # ------------------------------------------------------------------ sampling
 
@@ -428,7 +430,7 @@ class RadiosityIntegrator:
         # ---- fallback rounds
         n_src = N
         fb_samplers = []
-        for rnd in range(MAX_FALLBACK_ROUNDS):
+        for _ in range(MAX_FALLBACK_ROUNDS):
             if not pending_keys:
                 break
             keys = np.unique(np.concatenate(pending_keys))
@@ -494,11 +496,18 @@ class RadiosityIntegrator:
                 tp.F = F.astype(np.float32)
                 del r, c, n, wgt, F
             values, res = tp.texel_values()
+            # relighting sums these, no solve: the bake's values and (E > 1) each emitter's own
+            # solution (transport.py)
+            tp.values = values.astype(np.float32)
+            t_each = time.perf_counter()
+            emitter_iterations = tp.solve_emitters(len(res))
+            t_each = time.perf_counter() - t_each
             transport = tp
         else:
             values, res = self._matrix_free(tp, texel_sampler, fb_samplers, n_src, cancel)
             transport = None
-        t_solve = time.perf_counter() - t_solve
+            t_each, emitter_iterations = 0.0, []
+        t_solve = time.perf_counter() - t_solve - t_each
         values = values.astype(np.float32)
         # ---- images and films
         images, films, per_atlas = [], [], []
@@ -520,10 +529,14 @@ class RadiosityIntegrator:
             "solver": cfg.solver, "patch_size": int(k), "patches": int(P), "texel_patches": int(P_tex),
             "fallback_patches": int(n_src - N), "emitters": [e.name for e in self.emitters],
             "matrix_free": bool(matrix_free), "estimated_bytes": int(estimate),
-            "transport_bytes": int(nnz * 8 + (P + 1) * 8 + D.nbytes) if not matrix_free else 0,
+            "transport_bytes": int(nnz * 8 + (P + 1) * 8 + D.nbytes + tp.values.nbytes
+                                   + (tp.emitter_values.nbytes if tp.emitter_values is not None else 0))
+            if not matrix_free else 0,
             "form_factor_nonzeros": nnz, "iterations": len(res),
             "residuals": [float(f"{x:.4g}") for x in res],
-            "solve_seconds": round(t_solve, 4), "seconds": round(time.perf_counter() - t0, 3)}}
+            "solve_seconds": round(t_solve, 4), "emitter_iterations": emitter_iterations,
+            "emitter_solve_seconds": round(t_each, 4),
+            "seconds": round(time.perf_counter() - t0, 3)}}
         return RadiosityResult(per_atlas, images, films, transport, stats, warnings,
                                int(self.accel.rays_traced))
 
@@ -573,11 +586,6 @@ class RadiosityIntegrator:
                 break
         vals = d_src + _indirect(g_src, g_p, u_p, tp.source_patch, tp.patch_size)
         return vals[:self.num_texels], res
-
-
-def _tri_areas(scene) -> np.ndarray:
-    p = scene.triangle_positions().astype(np.float64)
-    return 0.5 * np.linalg.norm(np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]), axis=1)
 
 
 def bake_radiosity(scene, atlas, accel, lights, env, integ, texel_sets, cfg,

@@ -1,14 +1,14 @@
 """``baker validate`` on the command line: its arguments (`add_cli`, imported by every
-``baker`` run to build the parser, so it imports no numpy) and its run (`run_cli`, which loads
-baker/validate.py)."""
+``baker`` run to build the parser, so it imports no numpy: the package's ``__init__`` and
+``defaults`` load nothing heavy) and its run (`run_cli`, which loads baker/validate/run.py)."""
 
 from __future__ import annotations
 
 import sys
 
-from .progress import Progress
-from .validate_defaults import (DEFAULT_SPP, FAIL_BIAS, FAIL_DELTA_E, FAIL_RMSE, FAIL_RMSE_DENOISED,
-                                FAIL_Z, RESOLUTION, SEEDS, TIME_BUDGET)
+from ..progress import Progress
+from .defaults import (DEFAULT_SPP, FAIL_BIAS, FAIL_DELTA_E, FAIL_RMSE, FAIL_RMSE_DENOISED, FAIL_Z,
+                       RESOLUTION, SEEDS, TIME_BUDGET, TRUNCATION_FLAG, Thresholds)
 
 
 def add_cli(subparsers) -> None:
@@ -37,7 +37,7 @@ def add_cli(subparsers) -> None:
 def run_cli(args, outdir=None) -> int:
     """Run a validation from parsed arguments (``baker validate``, or ``baker bake --validate``
     with the bake's ``outdir``); 0 pass, 1 fail."""
-    from .validate import TRUNCATION_FLAG, Thresholds, validate
+    from .run import validate
 
     progress = Progress(not getattr(args, "quiet", False))
     th = Thresholds(bias=getattr(args, "fail_bias", FAIL_BIAS), rmse=getattr(args, "fail_rmse", None),
