@@ -1,11 +1,12 @@
 """Issue 3's acceptance on the bundled Cornell box: the default bake against a converged Cycles
-Diffuse bake of the same UVs (tests/fixtures/cornell_reference.npz: 4 seeds x 2048 spp, built by
-scripts/make_cornell_reference.py), over the texels the validator compares: |bias| < 1 % and a
-relative RMSE (corrected for the reference's own noise) < 3 %.
+Diffuse bake of the same UVs (tests/fixtures/cornell_reference.npz: 4 seeds x 2048 spp at
+Cycles' 1024 bounces, as for every unbounded bake; built by scripts/make_cornell_reference.py),
+over the texels the validator compares: |bias| < 1 % and a relative RMSE (corrected for the
+reference's own noise) < 3 %.
 
-Measured: RMSE 2.38 %, bias +0.02 % (with the full-texel footprint baker had before, 2.4-2.6 %
-over four seeds); the raw bake beside the denoised one: RMSE 20 %, and its per-texel Z-test
-passes.
+Measured: path tracer RMSE 2.42 %, bias -0.08 %; radiosity 2.58 %, +0.08 %; the raw bake beside
+the denoised one: RMSE 29 %, and its per-texel Z-test passes. (Cycles at 8 bounces, the old
+default cap, is 2.8 % darker than this reference.)
 """
 
 import hashlib
