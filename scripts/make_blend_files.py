@@ -427,12 +427,14 @@ def _shell(bpy, lo, hi, wall, floor, ceiling, t: float = 0.2, dig: float = 0.1):
     thickness t reaching t/2 past the walls, walls of thickness t running ``dig`` into both
     slabs. Returns {name: object}."""
     (x0, y0, z0), (x1, y1, z1) = lo, hi
-    e = t / 2
+    e, c = t / 2, 0.01
     return {
         "floor": _box(bpy, "floor", (x0 - t - e, y0 - t - e, z0 - t), (x1 + t + e, y1 + t + e, z0), floor),
         "ceiling": _box(bpy, "ceiling", (x0 - t - e, y0 - t - e, z1), (x1 + t + e, y1 + t + e, z1 + t), ceiling),
-        "westWall": _box(bpy, "westWall", (x0 - t, y0 - t, z0 - dig), (x0, y1 + t, z1 + dig), wall),
-        "eastWall": _box(bpy, "eastWall", (x1, y0 - t, z0 - dig), (x1 + t, y1 + t, z1 + dig), wall),
+        # the west and east walls stop 1 cm short of the north and south walls' outer faces:
+        # coplanar faces render as Cycles' z-fighting (black where it picks the buried one)
+        "westWall": _box(bpy, "westWall", (x0 - t, y0 - t + c, z0 - dig), (x0, y1 + t - c, z1 + dig), wall),
+        "eastWall": _box(bpy, "eastWall", (x1, y0 - t + c, z0 - dig), (x1 + t, y1 + t - c, z1 + dig), wall),
         "northWall": _box(bpy, "northWall", (x0 - t, y1, z0 - dig), (x1 + t, y1 + t, z1 + dig), wall),
         "southWall": _box(bpy, "southWall", (x0 - t, y0 - t, z0 - dig), (x1 + t, y0, z1 + dig), wall),
     }
