@@ -431,12 +431,13 @@ def _shell(bpy, lo, hi, wall, floor, ceiling, t: float = 0.2, dig: float = 0.1):
     return {
         "floor": _box(bpy, "floor", (x0 - t - e, y0 - t - e, z0 - t), (x1 + t + e, y1 + t + e, z0), floor),
         "ceiling": _box(bpy, "ceiling", (x0 - t - e, y0 - t - e, z1), (x1 + t + e, y1 + t + e, z1 + t), ceiling),
-        # the west and east walls stop 1 cm short of the north and south walls' outer faces:
-        # coplanar faces render as Cycles' z-fighting (black where it picks the buried one)
+        # at each corner both walls stop 1 cm short of the other's outer face: boxes that fill
+        # the corner square alike have coplanar faces there, which Cycles renders as
+        # z-fighting (black where it picks the buried one)
         "westWall": _box(bpy, "westWall", (x0 - t, y0 - t + c, z0 - dig), (x0, y1 + t - c, z1 + dig), wall),
         "eastWall": _box(bpy, "eastWall", (x1, y0 - t + c, z0 - dig), (x1 + t, y1 + t - c, z1 + dig), wall),
-        "northWall": _box(bpy, "northWall", (x0 - t, y1, z0 - dig), (x1 + t, y1 + t, z1 + dig), wall),
-        "southWall": _box(bpy, "southWall", (x0 - t, y0 - t, z0 - dig), (x1 + t, y0, z1 + dig), wall),
+        "northWall": _box(bpy, "northWall", (x0 - t + c, y1, z0 - dig), (x1 + t - c, y1 + t, z1 + dig), wall),
+        "southWall": _box(bpy, "southWall", (x0 - t + c, y0 - t, z0 - dig), (x1 + t - c, y0, z1 + dig), wall),
     }
 
 
@@ -512,8 +513,8 @@ def make_window_room(out: Path) -> Path:
     parts = _shell(bpy, (-3.0, -2.5, 0.0), (3.0, 2.5, 2.8), wall, floor, ceiling)
     bpy.data.objects.remove(parts["southWall"])
     x0, x1, z0, z1, dig = -1.0, 1.0, 1.2, 1.8, 0.1
-    _box(bpy, "southWallWest", (-3.2, -2.7, -dig), (x0, -2.5, 2.8 + dig), wall)
-    _box(bpy, "southWallEast", (x1, -2.7, -dig), (3.2, -2.5, 2.8 + dig), wall)
+    _box(bpy, "southWallWest", (-3.19, -2.7, -dig), (x0, -2.5, 2.8 + dig), wall)  # as _shell's
+    _box(bpy, "southWallEast", (x1, -2.7, -dig), (3.19, -2.5, 2.8 + dig), wall)
     _box(bpy, "belowWindow", (x0, -2.7, -dig), (x1, -2.5, z0), wall)  # no coplanar overlaps
     _box(bpy, "aboveWindow", (x0, -2.7, z1), (x1, -2.5, 2.8 + dig), wall)
     _box(bpy, "ground", (-15.0, -15.0, -0.4), (15.0, 15.0, -0.2), ground)
