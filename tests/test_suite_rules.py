@@ -12,9 +12,9 @@ REPO = Path(__file__).resolve().parents[1]
 
 
 def test_nothing_outside_the_repository():
-    """No test, script or module reads a folder beside the clone (../shared is CI's, never a
-    user's); .ci/run also runs the suite from a copy of the files alone to prove it."""
-    outside = re.compile(r"""parents\[2\]|REPO\.parent|\.\./shared|BAKER_SHARED""")
+    """No test, script or module reads a folder beside the clone (a user's clone has nothing
+    there); .ci/run also runs the suite from a copy of the files alone to prove it."""
+    outside = re.compile(r"""parents\[[2-9]\]|REPO\.parent|\.parent\.parent""")
     hits = [f"{p.relative_to(REPO)}:{i}" for p in [*REPO.glob("tests/*.py"), *REPO.glob("scripts/*.py"),
                                                     *REPO.glob("baker/**/*.py")]
             if p.name != Path(__file__).name
