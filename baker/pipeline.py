@@ -27,8 +27,7 @@ from .version import __version__
 from .errors import InputError, SettingsError
 from .scene import Scene
 from .settings import DEFAULT_SAMPLES, MAX_BOUNCES, PATH_SAMPLES_MAX, BakeSettings  # noqa: F401
-from .stages import (Charted, Context, Denoised, Integrated, Loaded, Stages,  # noqa: F401
-                     atlas_image)
+from .stages import Charted, Context, Denoised, Integrated, Loaded, Stages
 
 QUANTITY = "incident diffuse lighting E/pi, linear Rec.709 (outgoing radiance = albedo x texel)"
 UV_LAYER = "LightmapUV"
@@ -255,7 +254,6 @@ def post(source, out_dir: Path | None, ctx: Context, integrated: Integrated, den
 
 
 SECONDS_PER_RAY = 8e-7  # one core, compiled kernels and Embree together (Cornell box, measured)
-_atlas_image = atlas_image  # the name tests and older callers use
 
 
 def _total_memory() -> float:

@@ -21,6 +21,17 @@ import numpy as np
 _ORDER = tuple((dy, dx) for dy in (-1, 0, 1) for dx in (-1, 0, 1) if (dy, dx) != (0, 0))
 
 
+def texel_image(pixel: np.ndarray, values, width: int, height: int, rings: int = 0) -> np.ndarray:
+    """(height, width, 3) float32 atlas image: texel ``values`` (N,3) at the flat pixel indices
+    ``pixel`` (N,), 0 elsewhere, or, with ``rings``, the gutters dilated that far from them."""
+    from .texels import scatter
+
+    img = scatter(pixel, values, width, height, dtype=np.float32)
+    if rings:
+        img, _ = dilate(img, scatter(pixel, np.ones(len(pixel), bool), width, height, False), rings)
+    return img
+
+
 def dilate(image: np.ndarray, filled: np.ndarray, iterations: int = 4) -> tuple[np.ndarray, np.ndarray]:
     """Grow filled texels into empty neighbours (mean of the filled 8-neighbours), so bilinear
     and mip-mapped lookups near chart borders do not fetch black gutter texels.

@@ -160,15 +160,7 @@ class Integrator(ABC):
 def atlas_image(tx, values, rings: int = 0):
     """(H,W,3) float32 image of one atlas: values (V,3), one row per valid texel of ``tx``
     (a raster.Texels) in order, at their pixels; 0 elsewhere, or, with ``rings``, the gutters
-    dilated that far."""
-    import numpy as np
+    dilated that far (`post.texel_image`)."""
+    from .post import texel_image
 
-    from .post import dilate
-
-    idx = np.flatnonzero(tx.valid)
-    out = np.zeros((tx.height * tx.width, 3), np.float32)
-    out[tx.pixel[idx]] = values
-    out = out.reshape(tx.height, tx.width, 3)
-    if rings:
-        out, _ = dilate(out, tx.valid_mask(), rings)
-    return out
+    return texel_image(tx.pixel[tx.valid], values, tx.width, tx.height, rings)

@@ -231,7 +231,7 @@ def test_denoised_path_bake_filters_its_direct_and_indirect_parts_apart():
     and its lightmap is denoise_split of the parts, the direct variance divided by the
     measured gain."""
     from baker.denoise import denoise_split
-    from baker.pipeline import _atlas_image
+    from baker.stages import atlas_image as _atlas_image
 
     from _scenes import box_inside
     from baker.scene import Light, from_objects

@@ -79,7 +79,7 @@ imports each name's module on first use, so the tracer (Embree, numba) loads onl
 from __future__ import annotations
 
 __all__ = ["SOLVERS", "RadiositySettings", "solve", "solve_each", "TRANSPORT_FILE", "TRANSPORT_FORMAT",
-           "Transport", "texel_image", "build_emitters", "RadiosityIntegrator",
+           "Transport", "build_emitters", "RadiosityIntegrator",
            "RadiosityResult", "bake_radiosity"]
 
 
@@ -91,7 +91,7 @@ def __getattr__(name: str):
         from . import settings as module
     elif name in ("solve", "solve_each"):
         from . import solver as module
-    elif name in ("TRANSPORT_FILE", "TRANSPORT_FORMAT", "Transport", "texel_image"):
+    elif name in ("TRANSPORT_FILE", "TRANSPORT_FORMAT", "Transport"):
         from . import transport as module
     elif name in ("build_emitters", "_restricted"):
         from . import emitters as module

@@ -12,6 +12,7 @@ import scipy.sparse as sp
 
 from ...errors import Cancelled
 from ...film import Film
+from ...post import texel_image
 from ...raster import TexelJitter
 from ...sampling import TexelSampler, power_heuristic, sample_triangle
 from ...scene import triangle_areas
@@ -20,7 +21,7 @@ from ..path import FastPathIntegrator, SurfacePoints
 from .emitters import build_emitters
 from .settings import RadiositySettings
 from .solver import _norm, _series_rest
-from .transport import Transport, _indirect, texel_image
+from .transport import Transport, _indirect
 
 DIMS = 16  # jitter (2), then at the source and at the hit: light select + uv (3), world uv (2), cosine ray (2)
 RAYS_PER_CHUNK = 1 << 17

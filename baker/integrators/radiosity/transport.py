@@ -168,12 +168,13 @@ class Transport:
     def valid_mask(self, atlas: int) -> np.ndarray:
         """(H, W) bool: the texels of atlas ``atlas`` that the bake wrote."""
         w, h = self.sizes[atlas]
-        out = np.zeros(h * w, bool)
-        out[self.texel_pixel[(self.texel_atlas == atlas) & self.texel_valid]] = True
-        return out.reshape(h, w)
+        return scatter(self.texel_pixel[(self.texel_atlas == atlas) & self.texel_valid], True, w, h,
+                       False, bool)
 
     def images(self, values: np.ndarray) -> list[np.ndarray]:
         """(N,3) texel values -> one dilated (H,W,3) float32 image per atlas."""
+        from ...post import texel_image  # numpy only (numba's loop where a bake has numba loaded)
+
         out = []
         for a, (w, h) in enumerate(self.sizes):
             m = (self.texel_atlas == a) & self.texel_valid
@@ -246,17 +247,6 @@ class Transport:
                        solver=str(z["solver"]), bounces=int(z["bounces"]),
                        tolerance=float(z["tolerance"]), patch_size=int(z["patch_size"]),
                        values=values, emitter_values=each)
-
-
-def texel_image(pixel: np.ndarray, values: np.ndarray, w: int, h: int, rings: int) -> np.ndarray:
-    """Scatter texel values into an (h,w,3) float32 image and dilate the gutters (as the
-    path-traced bake does)."""
-    from ...post import dilate  # numpy only (numba's loop where a bake has numba loaded)
-
-    img = scatter(pixel, values, w, h, dtype=np.float32)
-    if rings:
-        img, _ = dilate(img, scatter(pixel, np.ones(len(pixel), bool), w, h, False), rings)
-    return img
 
 
 def _indirect(g_src, g_p, u_p, source_patch, k):
