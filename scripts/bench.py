@@ -489,17 +489,13 @@ def scene_blend(key: str) -> Path:
     """The .blend of a bench scene: blend_files/ for SCENES, built once into the bench cache
     for INTERIORS."""
     if key in INTERIORS:
-        import importlib.util
+        import make_blend_files  # scripts/ is this script's path
 
-        spec = importlib.util.spec_from_file_location("make_blend_files",
-                                                      REPO / "scripts" / "make_blend_files.py")
-        mod = importlib.util.module_from_spec(spec)
-        spec.loader.exec_module(mod)
         root = Path(os.environ.get("BAKER_BENCH_CACHE", Path.home() / ".cache" / "baker" / "bench"))
         blend = root / "scenes" / f"{INTERIORS[key]}.blend"
         if not blend.is_file():
             with quiet_stdout():
-                mod.INTERIORS[INTERIORS[key]](blend)
+                make_blend_files.INTERIORS[INTERIORS[key]](blend)
         return blend
     blend = REPO / "blend_files" / f"{SCENES[key]}.blend"
     if not blend.is_file():

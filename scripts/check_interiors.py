@@ -11,42 +11,14 @@ tests/test_interiors.py check the same numbers at lower cost.
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import json
 import time
 from pathlib import Path
 
 import numpy as np
 
-from baker.color import LUMA
 
 REPO = Path(__file__).resolve().parents[1]
-
-
-def builders() -> dict:
-    spec = importlib.util.spec_from_file_location("make_blend_files", REPO / "scripts" / "make_blend_files.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod.INTERIORS
-
-
-def camera_metrics(ref: np.ndarray, test: np.ndarray, vs: dict) -> dict:
-    """Camera-view numbers of a lightmapped render against a reference render, both (H, W, 3)
-    float32 scene-linear: bias (mean luminance ratio - 1), mean / p95 CIEDE2000 of the display
-    images, and the low-frequency error: the RMS of (test - ref) after a Gaussian blur of
-    sigma = 1/40 of the image width, relative to the mean luminance (what reads as blotches)."""
-    from scipy.ndimage import gaussian_filter
-
-    from baker.blender.render import display
-    from baker.validate import delta_e_map
-
-    lr, lt = ref.astype(np.float64) @ LUMA, test.astype(np.float64) @ LUMA
-    de = delta_e_map(display(ref, vs), display(test, vs))
-    sigma = ref.shape[1] / 40
-    low = gaussian_filter(lt - lr, sigma)
-    return {"bias": float(lt.mean() / lr.mean() - 1), "delta_e": float(de.mean()),
-            "delta_e_p95": float(np.percentile(de, 95)),
-            "low_freq": float(np.sqrt((low ** 2).mean()) / lr.mean())}
 
 
 def check(name: str, blend: Path, out: Path, spp: int, resolution: int, **settings) -> dict:
@@ -55,6 +27,7 @@ def check(name: str, blend: Path, out: Path, spp: int, resolution: int, **settin
     the scene only), and so Cycles' own render given the bake's time (denoised)."""
     import baker
     from baker.blender.render import display, render_cameras, view_settings
+    from baker.validate import camera_metrics
     from baker.settings import MAX_BOUNCES
 
     t0 = time.perf_counter()
@@ -106,7 +79,7 @@ def main() -> None:
                     help="a bake setting (e.g. samples=512), repeatable")
     args = ap.parse_args()
     settings = {k: json.loads(v) for k, v in (kv.split("=", 1) for kv in args.set)}
-    scenes = builders()
+    from make_blend_files import INTERIORS as scenes  # scripts/ is this script's path
     args.out.mkdir(parents=True, exist_ok=True)
     for name in args.names or scenes:
         blend = args.out / f"{name}.blend"

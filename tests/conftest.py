@@ -14,6 +14,16 @@ CORNELL_OBJ = REPO / "baker" / "data" / "CornellBox-Original.obj"
 CORNELL_BLEND = REPO / "blend_files" / "cornell_box.blend"
 
 
+def load_script(name: str):
+    """scripts/<name>.py as a module (the scripts are not a package)."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(name, REPO / "scripts" / f"{name}.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
 def have_bpy() -> bool:
     try:
         import bpy  # noqa: F401

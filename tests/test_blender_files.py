@@ -1,6 +1,5 @@
 """blend_files/ are generated reproducibly by scripts/make_blend_files.py."""
 
-import importlib.util
 import math
 from dataclasses import asdict
 from pathlib import Path
@@ -13,18 +12,12 @@ pytest.importorskip("bpy")
 from baker.blender.extract import load_blend  # noqa: E402
 from baker.scene import validate  # noqa: E402
 
+from conftest import load_script  # noqa: E402
+
 pytestmark = pytest.mark.blender
 
 REPO = Path(__file__).resolve().parents[1]
 CORNELL = REPO / "blend_files" / "cornell_box.blend"
-
-
-def _script():
-    spec = importlib.util.spec_from_file_location("make_blend_files",
-                                                  REPO / "scripts" / "make_blend_files.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
 
 
 def _meta(scene):
@@ -34,7 +27,7 @@ def _meta(scene):
 
 
 def test_cornell_box_is_reproducible(tmp_path):
-    mod = _script()
+    mod = load_script("make_blend_files")
     rebuilt = mod.make_cornell_box(tmp_path / "cornell_box.blend")
     a, b = load_blend(CORNELL), load_blend(rebuilt)
     for k in ("positions", "triangles", "corner_normals", "corner_uvs", "tri_object",
@@ -92,7 +85,7 @@ BENCH_SCENES = ("room_door_ajar", "courtyard_hdri", "props_floor")
 @pytest.mark.parametrize("name", BENCH_SCENES)
 def test_bench_scene_is_reproducible(tmp_path, name):
     """blend_files/<name>.blend is what scripts/make_blend_files.py builds (no shared data)."""
-    mod = _script()
+    mod = load_script("make_blend_files")
     rebuilt = mod.SCENES[name](tmp_path / f"{name}.blend")
     a, b = load_blend(REPO / "blend_files" / f"{name}.blend"), load_blend(rebuilt)
     for k in ("positions", "triangles", "corner_normals", "corner_uvs", "tri_object",

@@ -15,8 +15,6 @@ slabs' faces run through the 20 cm walls to the sunlit outside, so the texel row
 wall takes outside light that bilinear filtering draws into a bright line along the inside
 junction (an open problem: cutting charts where objects interpenetrate would fix it)."""
 
-import importlib.util
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -25,28 +23,22 @@ pytest.importorskip("bpy")
 
 import baker  # noqa: E402
 
+from conftest import load_script  # noqa: E402
+
 pytestmark = [pytest.mark.blender, pytest.mark.cycles]
 
-REPO = Path(__file__).resolve().parents[1]
 REFERENCE_SPP = 256  # Cycles, denoised
 LIMITS = {"bias": 0.02, "delta_e": 1.0, "low_freq": 0.03}
 SYSTEMATIC_LOW_FREQ = {"window_room"}  # see the module docstring
-
-
-def _script(name):
-    spec = importlib.util.spec_from_file_location(name, REPO / "scripts" / f"{name}.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
 
 
 @pytest.mark.parametrize("name", ["two_rooms_door", "two_rooms_window", "window_room", "uplit_room"])
 def test_interior_camera_view_matches_cycles(name, tmp_path):
     from baker.blender.render import render_cameras, view_settings
     from baker.settings import MAX_BOUNCES
-    from baker.validate import RESOLUTION  # the validator's camera renders' longest side
+    from baker.validate import RESOLUTION, camera_metrics  # RESOLUTION: the validator's camera size
 
-    blend = _script("make_blend_files").INTERIORS[name](tmp_path / f"{name}.blend")
+    blend = load_script("make_blend_files").INTERIORS[name](tmp_path / f"{name}.blend")
     res = baker.bake(blend, out=tmp_path / "bake")
     assert res.manifest["settings"]["bounces"] is None
     lm_blend = tmp_path / "bake" / "lightmapped.blend"
@@ -56,9 +48,8 @@ def test_interior_camera_view_matches_cycles(name, tmp_path):
     lit = render_cameras(lm_blend, "lightmapped", lightmaps=lms, resolution=RESOLUTION, samples=16,
                          seed=7)
     vs = view_settings(lm_blend)
-    metrics = _script("check_interiors").camera_metrics
     for cam, r in ref.items():
-        m = metrics(r, lit[cam], vs)
+        m = camera_metrics(r, lit[cam], vs)
         print(name, cam, m)
         assert abs(m["bias"]) <= LIMITS["bias"], m
         assert m["delta_e"] <= LIMITS["delta_e"], m

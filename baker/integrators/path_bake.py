@@ -51,7 +51,7 @@ class PathBake(Integrator):
         stats = {"guide_cells": integ.guide.cells if integ.guide is not None else 0}
         if gains:
             stats["direct_variance_gain"] = [round(g, 3) for g in gains]
-        return Integrated(atlases, rays=integ.rays + 0, stats=stats)
+        return Integrated(atlases, rays=integ.rays, stats=stats)
 
 
 def _denoise_split(tx, film, gain: float, rings: int):

@@ -101,7 +101,7 @@ from .defaults import (ALPHA, DEFAULT_SPP, DISPERSION_MIN, FAIL_BIAS, FAIL_DELTA
 
 if TYPE_CHECKING:  # what __getattr__ loads, for type checkers and readers
     from .bake import Bake, compared_texels, load_bake
-    from .images import colormap, delta_e_map, flip_map
+    from .images import camera_metrics, colormap, delta_e_map, flip_map
     from .reference import (OLD_DEFAULT_BOUNCES, REFERENCE_FILE, REFERENCE_UNBOUNDED_FILE, TRUNCATION_SEEDS,
                             UNBOUNDED_BOUNCES, Reference, bounce_cap, compute_reference, reference_bounces,
                             reference_key)
@@ -112,7 +112,7 @@ if TYPE_CHECKING:  # what __getattr__ loads, for type checkers and readers
 # {module: the names it gives the package}, loaded by __getattr__ on first use
 _LAZY = {
     "bake": ("Bake", "compared_texels", "load_bake"),
-    "images": ("colormap", "delta_e_map", "flip_map"),
+    "images": ("camera_metrics", "colormap", "delta_e_map", "flip_map"),
     "reference": ("OLD_DEFAULT_BOUNCES", "REFERENCE_FILE", "REFERENCE_UNBOUNDED_FILE", "TRUNCATION_SEEDS",
                   "UNBOUNDED_BOUNCES", "Reference", "bounce_cap", "compute_reference", "reference_bounces",
                   "reference_key"),
@@ -127,7 +127,7 @@ __all__ = [  # defaults' names, then _LAZY's (tests/test_validate.py checks they
     "ALPHA", "DEFAULT_SPP", "DISPERSION_MIN", "FAIL_BIAS", "FAIL_DELTA_E", "FAIL_RMSE", "FAIL_RMSE_DENOISED",
     "FAIL_Z", "MIN_TEXELS", "RESOLUTION", "SEEDS", "TIME_BUDGET", "TRUNCATION_FLAG", "Thresholds",
     "Bake", "compared_texels", "load_bake",
-    "colormap", "delta_e_map", "flip_map",
+    "camera_metrics", "colormap", "delta_e_map", "flip_map",
     "OLD_DEFAULT_BOUNCES", "REFERENCE_FILE", "REFERENCE_UNBOUNDED_FILE", "TRUNCATION_SEEDS", "UNBOUNDED_BOUNCES",
     "Reference", "bounce_cap", "compute_reference", "reference_bounces", "reference_key",
     "REPORT_FORMAT", "Report", "render_html", "verdict", "write_report",

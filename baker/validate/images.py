@@ -28,6 +28,25 @@ def delta_e_map(ref_display: np.ndarray, test_display: np.ndarray) -> np.ndarray
         return np.asarray(colour.delta_E(_lab(ref_display), _lab(test_display), method="CIE 2000"))
 
 
+def camera_metrics(ref: np.ndarray, test: np.ndarray, vs: dict) -> dict:
+    """Camera-view numbers of a lightmapped render against a reference render, both (H, W, 3)
+    float32 scene-linear, through view settings ``vs`` (`blender.render.view_settings`): bias
+    (mean luminance ratio - 1), mean / p95 CIEDE2000 of the display images, and the
+    low-frequency error: the RMS of (test - ref) after a Gaussian blur of sigma = 1/40 of the
+    image width, relative to the mean luminance (what reads as blotches)."""
+    from scipy.ndimage import gaussian_filter
+
+    from ..blender.render import display
+    from ..color import LUMA
+
+    lr, lt = ref.astype(np.float64) @ LUMA, test.astype(np.float64) @ LUMA
+    de = delta_e_map(display(ref, vs), display(test, vs))
+    low = gaussian_filter(lt - lr, ref.shape[1] / 40)
+    return {"bias": float(lt.mean() / lr.mean() - 1), "delta_e": float(de.mean()),
+            "delta_e_p95": float(np.percentile(de, 95)),
+            "low_freq": float(np.sqrt((low ** 2).mean()) / lr.mean())}
+
+
 def flip_map(ref_display: np.ndarray, test_display: np.ndarray) -> np.ndarray:
     """(H, W) FLIP error (LDR, sRGB display-encoded inputs in [0, 1])."""
     import flip_evaluator
