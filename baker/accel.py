@@ -13,6 +13,9 @@ from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 from embreex import mesh_construction, rtcore_scene
+from numba import njit
+
+from .jit import HELPER
 
 CHUNK = 1 << 16  # rays per embreex call; large enough to amortise the call, small enough to balance
 
@@ -26,6 +29,13 @@ def offset_epsilon(extent: float, points: np.ndarray) -> np.ndarray:
     and with |p| (float32 has ~7 digits, so a point at 1000 m needs a larger push)."""
     mag = np.abs(np.asarray(points, np.float32)).max(axis=-1)
     return (1e-5 * extent + 4e-6 * mag + 1e-7).astype(np.float32)
+
+
+@njit(**HELPER)
+def ray_epsilon(px, py, pz, extent):
+    """`offset_epsilon` at one point (px, py, pz), compiled for the kernels."""
+    m = max(abs(np.float32(px)), abs(np.float32(py)), abs(np.float32(pz)))
+    return np.float32(1e-5 * extent + 4e-6 * m + 1e-7)
 
 
 INSET = 8.0  # texel sample points sit this many offset epsilons inside their triangle

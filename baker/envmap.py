@@ -12,20 +12,26 @@ Mapping node (lookup at R^-1 d) is converted to the equivalent Point rotation on
 Sampling: a 2D piecewise-constant distribution over half-pixel sub-cells, weighted by the mean of
 the bilinearly interpolated luminance over each (`bilinear_subcell_means`) x sin(theta),
 inverted with cumulative tables and binary search; a direction's solid-angle pdf is
-p(u, v) / (2 pi^2 sin(theta)).
+p(u, v) / (2 pi^2 sin(theta)). The kernels read the same world as an `EnvTable` with compiled
+lookups and sampling (`env_lookup`, `env_eval_pdf`, `env_sample`).
 """
 
 from __future__ import annotations
 
+import math
+from typing import NamedTuple
+
 import numpy as np
+from numba import njit
 
 from .color import LUMA
 from .errors import InputError
 from .mapcheck import (NEGLIGIBLE_NEGATIVE, _negatives, check_map,  # noqa: F401 (baker.envmap.*)
                        negative_fraction, negligible_negatives)
-from .sampling import sample_uniform_sphere, uniform_sphere_pdf
+from .jit import HELPER, f64
+from .sampling import invert_cdf, sample_uniform_sphere, uniform_sphere_pdf
 from .scene import Scene
-from .shading import bilinear
+from .shading import bilinear, bilinear_taps
 
 
 def euler_xyz_matrix(rot: tuple[float, float, float]) -> np.ndarray:
@@ -219,3 +225,111 @@ class Environment:
         sin_t = np.sqrt(np.maximum(0.0, 1.0 - d[:, 2] ** 2))
         p = self.dist.pdf(direction_to_uv(d))
         return np.where(sin_t > 0, p / (2 * np.pi ** 2 * np.maximum(sin_t, 1e-12)), 0.0)
+
+    def table(self) -> "EnvTable":
+        """This world as the kernels read it."""
+        mode = 0 if self.black else (1 if self.image is None else 2)
+        if mode == 2:
+            d = self.dist
+            img, func, marg, cond = f64(self.image), f64(d.func), f64(d.marginal_cdf), f64(d.cond_cdf)
+        else:
+            img, func, marg, cond = np.zeros((1, 1, 3)), np.zeros((1, 1)), np.zeros(2), np.zeros((1, 2))
+        return EnvTable(mode=mode, color=f64(self.color), img=img, func=func, marg=marg, cond=cond,
+                        to_map=f64(self._to_map(np.eye(3))), from_map=f64(self._from_map(np.eye(3))))
+
+
+# ----------------------------------------------------------------------------- compiled
+
+PI = math.pi
+
+
+class EnvTable(NamedTuple):
+    """The world as the kernels read it (`Environment.table`; float64, C-contiguous)."""
+
+    mode: int  # 0 black, 1 constant, 2 map
+    color: np.ndarray  # (3,) constant radiance
+    img: np.ndarray  # (H,W,3) the map times strength
+    func: np.ndarray  # (H,W) the sampling density's cells
+    marg: np.ndarray  # (H+1,) its marginal CDF over rows
+    cond: np.ndarray  # (H,W+1) its conditional CDFs
+    to_map: np.ndarray  # (3,3) X: map coordinate = d @ X (Environment._to_map)
+    from_map: np.ndarray  # (3,3) Y: world direction = m @ Y (Environment._from_map)
+
+
+@njit(**HELPER)
+def _dir_to_uv(dx, dy, dz):
+    u = (math.atan2(dy, dx) - PI) / (-2.0 * PI)
+    v = 0.5 + math.asin(min(max(dz, -1.0), 1.0)) / PI
+    return min(max(u, 0.0), 1.0), min(max(v, 0.0), 1.0)
+
+
+@njit(**HELPER)
+def _apply(x, dx, dy, dz):
+    """Row vector d times the 3x3 matrix x."""
+    return (dx * x[0, 0] + dy * x[1, 0] + dz * x[2, 0],
+            dx * x[0, 1] + dy * x[1, 1] + dz * x[2, 1],
+            dx * x[0, 2] + dy * x[1, 2] + dz * x[2, 2])
+
+
+@njit(**HELPER)
+def env_lookup(et, u, v, out):
+    """out[:3] = the world's radiance at map coordinates (u, v): bilinear, as Environment.eval."""
+    if et.mode == 1:
+        out[0], out[1], out[2] = et.color[0], et.color[1], et.color[2]
+        return
+    img = et.img
+    x0, x1, y0, y1, fx, fy = bilinear_taps(img.shape[0], img.shape[1], u, v)
+    for c in range(3):
+        top = img[y0, x0, c] * (1.0 - fx) + img[y0, x1, c] * fx
+        bot = img[y1, x0, c] * (1.0 - fx) + img[y1, x1, c] * fx
+        out[c] = top * (1.0 - fy) + bot * fy
+
+
+@njit(**HELPER)
+def _env_map_pdf(func, u, v, lz):
+    """Solid-angle density of `env_sample` at map coordinates (u, v), lz = sin(elevation)."""
+    st = math.sqrt(max(0.0, 1.0 - lz * lz))
+    if st <= 0.0:
+        return 0.0
+    h, w = func.shape[0], func.shape[1]
+    col = min(max(int(u * w), 0), w - 1)
+    row = min(max(int((1.0 - v) * h), 0), h - 1)
+    return func[row, col] / (2.0 * PI * PI * max(st, 1e-12))
+
+
+@njit(**HELPER)
+def env_eval_pdf(et, dx, dy, dz, out):
+    """out[:3] = the world's radiance in direction d (mode 1 or 2); returns the density
+    `env_sample` draws d with: Environment.eval and .pdf, the map lookup done once."""
+    if et.mode == 1:
+        env_lookup(et, 0.0, 0.0, out)
+        return 1.0 / (4.0 * PI)
+    lx, ly, lz = _apply(et.to_map, dx, dy, dz)
+    u, v = _dir_to_uv(lx, ly, lz)
+    env_lookup(et, u, v, out)
+    return _env_map_pdf(et.func, u, v, lz)
+
+
+@njit(**HELPER)
+def env_sample(et, u0, u1):
+    """-> (dx, dy, dz, pdf, u, v): the direction, its density and (maps) its map coordinates."""
+    if et.mode == 1:
+        z = 1.0 - 2.0 * u0
+        r = math.sqrt(max(0.0, 1.0 - z * z))
+        phi = 2.0 * PI * u1
+        return r * math.cos(phi), r * math.sin(phi), z, 1.0 / (4.0 * PI), 0.0, 0.0
+    func = et.func
+    h, w = func.shape[0], func.shape[1]
+    row, fy = invert_cdf(et.marg, 0, h, u1)
+    condrow = et.cond[row]
+    col, fx = invert_cdf(condrow, 0, w, u0)
+    u = (col + fx) / w
+    v = 1.0 - (row + fy) / h
+    phi = PI - 2.0 * PI * u
+    elev = (v - 0.5) * PI
+    c = math.cos(elev)
+    lx, ly, lz = c * math.cos(phi), c * math.sin(phi), math.sin(elev)
+    st = math.sqrt(max(0.0, 1.0 - lz * lz))
+    pdf = func[row, col] / (2.0 * PI * PI * max(st, 1e-12)) if st > 0.0 else 0.0
+    dx, dy, dz = _apply(et.from_map, lx, ly, lz)
+    return dx, dy, dz, pdf, u, v

@@ -270,7 +270,8 @@ def preflight(scene: Scene, atlas, cfg: BakeSettings) -> dict:
     Texels are bounded by the atlas area (covered texels are usually 50-80 % of it); per texel
     the raster data, the film and the per-texel sample shifts; per path in flight ~1 KB."""
     from .accel import default_threads
-    from .integrators.path import ALL_LIGHTS_MAX, DIMS_PER_VERTEX, PATHS_PER_BATCH
+    from .integrators.batches import PATHS_PER_BATCH
+    from .integrators.path import ALL_LIGHTS_MAX, DIMS_PER_VERTEX
 
     texels = float(sum(w * h for w, h in atlas.sizes))
     dims = 2 + DIMS_PER_VERTEX * (min(cfg.max_bounces, 16) + 1)

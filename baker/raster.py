@@ -21,11 +21,14 @@ blocks of triangles.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, fields, replace
 
 import numpy as np
 from numba import njit
 
+from .accel import INSET, ray_epsilon
+from .jit import JIT
 from .scene import triangle_areas
 from .texels import scatter
 
@@ -350,6 +353,68 @@ def sample_points(scene, atlas, texels: Texels, jitter: np.ndarray):
     return pos, nrm, b3[:, 1:].astype(np.float32)
 
 
+@njit(**JIT)
+def jitter_points(x, y, tri, jit, q, P, N, G, extent, pos, nrm, bary):
+    """Points inside texels' footprints (x[i] + 0.5 + FOOTPRINT (jit[i,0] - 0.5), ...) in image
+    coordinates, mapped into triangle tri[i] (nearest point in UV space when outside), as
+    raster.sample_points does.
+
+    q (T,3,2) image coordinates of triangle corners in this atlas; P (T,3,3) corner positions;
+    N (T,3,3) corner normals; G (T,3) geometric normals (used where the normal vanishes);
+    extent: the scene's size (for the inset).
+    Writes pos (M,3), nrm (M,3) and bary (M,2) = (b1, b2) of the point before the inset,
+    float64."""
+    m = x.shape[0]
+    b = np.empty(3)
+    for i in range(m):
+        t = tri[i]
+        px = x[i] + 0.5 + FOOTPRINT * (jit[i, 0] - 0.5)
+        py = y[i] + 0.5 + FOOTPRINT * (jit[i, 1] - 0.5)
+        ax, ay = q[t, 0, 0], q[t, 0, 1]
+        bx, by = q[t, 1, 0], q[t, 1, 1]
+        cx, cy = q[t, 2, 0], q[t, 2, 1]
+        area2 = (bx - ax) * (cy - ay) - (by - ay) * (cx - ax)
+        inside = False
+        if area2 != 0.0:
+            b[0] = ((cx - bx) * (py - by) - (cy - by) * (px - bx)) / area2
+            b[1] = ((ax - cx) * (py - cy) - (ay - cy) * (px - cx)) / area2
+            b[2] = ((bx - ax) * (py - ay) - (by - ay) * (px - ax)) / area2
+            inside = b[0] >= 0.0 and b[1] >= 0.0 and b[2] >= 0.0
+        if not inside:  # nearest point of the triangle: on one of its edges
+            best = math.inf
+            for e in range(3):
+                s0, s1 = q[t, e, 0], q[t, e, 1]
+                f = (e + 1) % 3
+                d0, d1 = q[t, f, 0] - s0, q[t, f, 1] - s1
+                L = d0 * d0 + d1 * d1
+                u = ((px - s0) * d0 + (py - s1) * d1) / L if L > 0.0 else 0.0
+                u = min(max(u, 0.0), 1.0)
+                ex, ey = s0 + u * d0 - px, s1 + u * d1 - py
+                dist = ex * ex + ey * ey
+                if dist < best:
+                    best = dist
+                    b[0] = b[1] = b[2] = 0.0
+                    b[e] = 1.0 - u
+                    b[f] += u
+        bary[i, 0], bary[i, 1] = b[1], b[2]
+        for c in range(3):
+            pos[i, c] = b[0] * P[t, 0, c] + b[1] * P[t, 1, c] + b[2] * P[t, 2, c]
+            nrm[i, c] = b[0] * N[t, 0, c] + b[1] * N[t, 1, c] + b[2] * N[t, 2, c]
+        # pulled a few offset epsilons towards the centroid (baker.accel.inset_points)
+        vx = (P[t, 0, 0] + P[t, 1, 0] + P[t, 2, 0]) / 3.0 - pos[i, 0]
+        vy = (P[t, 0, 1] + P[t, 1, 1] + P[t, 2, 1]) / 3.0 - pos[i, 1]
+        vz = (P[t, 0, 2] + P[t, 1, 2] + P[t, 2, 2]) / 3.0 - pos[i, 2]
+        L = math.sqrt(vx * vx + vy * vy + vz * vz)
+        if L > 0.0:
+            step = min(INSET * float(ray_epsilon(pos[i, 0], pos[i, 1], pos[i, 2], extent)), 0.5 * L) / L
+            pos[i, 0] += vx * step
+            pos[i, 1] += vy * step
+            pos[i, 2] += vz * step
+        ln = math.sqrt(nrm[i, 0] ** 2 + nrm[i, 1] ** 2 + nrm[i, 2] ** 2)
+        for c in range(3):
+            nrm[i, c] = nrm[i, c] / ln if ln > 1e-12 else G[t, c]
+
+
 def visible_jitter(jitter: np.ndarray, visible: np.ndarray) -> np.ndarray:
     """Map jitter (M,2) float64 in [0,1)^2 uniformly onto the visible cells of each footprint.
 
@@ -370,7 +435,7 @@ def visible_jitter(jitter: np.ndarray, visible: np.ndarray) -> np.ndarray:
 
 class TexelJitter:
     """Jittered sample points on the texels of a scene's atlases, compiled
-    (`kernels.jitter_points`, the same map as `sample_points`). Jitter goes over the visible
+    (`jitter_points`, the same map as `sample_points`). Jitter goes over the visible
     cells of each footprint only (`Texels.visible`, `visible_jitter`): a point inside or
     behind the geometry a texel runs into would add darkness (or, on the far side of a wall,
     light) that its visible part does not get. A texel with no visible cell keeps the leak
@@ -395,8 +460,6 @@ class TexelJitter:
     def points(self, texels: Texels, rows: np.ndarray, jitter: np.ndarray):
         """(position (M,3), shading normal (M,3), bary (M,2)) float64 of texels ``rows`` at
         jitter (M,2) in [0,1)^2 (the footprint's coordinates, as `sample_points`)."""
-        from .integrators.kernels import jitter_points
-
         m = len(rows)
         pos, nrm, bary = np.empty((m, 3)), np.empty((m, 3)), np.empty((m, 2))
         pix = texels.pixel[rows].astype(np.int64)  # not texels.x: that is every texel's
@@ -525,8 +588,6 @@ def _footprint_cells(scene, accel, texels, uvs, rows, origin, eps) -> np.ndarray
     origin (M,3) float64: the (CELLS+1)^2 cell corners (mapped into the texel's triangle as
     the jitter is) each get a segment from the point, both lifted eps (M,) off the surface;
     a cell is visible when nothing blocks the segments to its four corners."""
-    from .integrators.kernels import jitter_points
-
     W, H = texels.width, texels.height
     uv = np.asarray(uvs, np.float64)
     q = np.ascontiguousarray(np.stack([uv[..., 0] * W, (1.0 - uv[..., 1]) * H], -1))

@@ -8,9 +8,14 @@ only on the seed, its atlas, its pixel and the sample index: never on threads, c
 from __future__ import annotations
 
 import functools
+import math
 
 import numpy as np
 from numba import njit
+
+from .jit import HELPER, JIT
+
+PI = math.pi
 
 # ----------------------------------------------------------------------------- sequences
 
@@ -259,3 +264,139 @@ def sample_spherical_triangle(a: np.ndarray, b: np.ndarray, c: np.ndarray, u: np
     c2_perp = _unit(c2 - np.einsum("ij,ij->i", c2, b)[:, None] * b)
     d = z[:, None] * b + np.sqrt(np.maximum(0.0, 1 - z * z))[:, None] * c2_perp
     return _unit(d), area
+
+
+# ----------------------------------------------------------------------------- compiled warps
+# The kernels' scalar versions of the warps above (one point per call, inside numba loops);
+# tests/test_kernels.py checks them against the numpy ones.
+
+R2_X, R2_Y = 0.7548776662466927, 0.5698402909980532  # the R2 sequence's step (1/g, 1/g^2)
+
+
+@njit(**HELPER)
+def onb(nx, ny, nz):
+    """Tangent and bitangent (tx, ty, tz, bx, by, bz) of unit n: as `orthonormal_basis`."""
+    sign = 1.0 if nz >= 0.0 else -1.0
+    a = -1.0 / (sign + nz)
+    b = nx * ny * a
+    return (1.0 + sign * nx * nx * a, sign * b, -sign * nx, b, sign + ny * ny * a, -ny)
+
+
+@njit(**HELPER)
+def concentric_disk(u0, u1):
+    """A point of the unit disk: as `sample_concentric_disk`."""
+    a = 2.0 * u0 - 1.0
+    b = 2.0 * u1 - 1.0
+    if a == 0.0 and b == 0.0:
+        return 0.0, 0.0
+    if abs(a) > abs(b):
+        r = a
+        phi = (PI / 4.0) * (b / a)
+    else:
+        r = b
+        phi = PI / 2.0 - (PI / 4.0) * (a / b)
+    return r * math.cos(phi), r * math.sin(phi)
+
+
+@njit(**HELPER)
+def uniform_cone(u0, u1, cos_max):
+    """A local direction uniform in the cone cos(theta) >= cos_max: as `sample_uniform_cone`."""
+    ct = 1.0 - u0 * (1.0 - cos_max)
+    st = math.sqrt(max(0.0, 1.0 - ct * ct))
+    phi = 2.0 * PI * u1
+    return st * math.cos(phi), st * math.sin(phi), ct
+
+
+@njit(**HELPER)
+def local_to_world(lx, ly, lz, nx, ny, nz):
+    """A local direction (z along n) in world space: as `to_world`."""
+    tx, ty, tz, bx, by, bz = onb(nx, ny, nz)
+    return (lx * tx + ly * bx + lz * nx, lx * ty + ly * by + lz * ny, lx * tz + ly * bz + lz * nz)
+
+
+@njit(**HELPER)
+def power_weight(a, b):
+    """MIS weight of the strategy with density a against b: as `power_heuristic`."""
+    a2 = a * a
+    s = a2 + b * b
+    return a2 / s if s > 0.0 else 0.0
+
+
+@njit(**HELPER)
+def normalize3(x, y, z):
+    """(x, y, z) / |(x, y, z)| (the length floored at 1e-30)."""
+    n = math.sqrt(x * x + y * y + z * z)
+    n = max(n, 1e-30)
+    return x / n, y / n, z / n
+
+
+@njit(**HELPER)
+def cross_unit(ax, ay, az, bx, by, bz):
+    """The unit cross product a x b."""
+    return normalize3(ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx)
+
+
+@njit(**HELPER)
+def spherical_triangle_omega(ax, ay, az, bx, by, bz, cx, cy, cz):
+    """The solid angle of the spherical triangle of unit vectors a, b, c: as `spherical_triangle_area`."""
+    num = abs(ax * (by * cz - bz * cy) + ay * (bz * cx - bx * cz) + az * (bx * cy - by * cx))
+    den = 1.0 + (ax * bx + ay * by + az * bz) + (bx * cx + by * cy + bz * cz) + (cx * ax + cy * ay + cz * az)
+    return 2.0 * math.atan2(num, den)
+
+
+@njit(**HELPER)
+def spherical_triangle_dir(ax, ay, az, bx, by, bz, cx, cy, cz, area, u0, u1):
+    """Arvo's map, as baker.sampling.sample_spherical_triangle (area: the triangle's solid
+    angle, `spherical_triangle_omega`)."""
+    nabx, naby, nabz = cross_unit(ax, ay, az, bx, by, bz)
+    nacx, nacy, nacz = cross_unit(ax, ay, az, cx, cy, cz)
+    cos_a = min(max(nabx * nacx + naby * nacy + nabz * nacz, -1.0), 1.0)
+    alpha = math.acos(cos_a)
+    sin_a = math.sqrt(max(0.0, 1.0 - cos_a * cos_a))
+    sub = u0 * area
+    s = math.sin(sub - alpha)
+    t = math.cos(sub - alpha)
+    cos_c = ax * bx + ay * by + az * bz
+    uu = t - cos_a
+    vv = s + sin_a * cos_c
+    den = (vv * s + uu * t) * sin_a
+    q = ((vv * t - uu * s) * cos_a - vv) / den if den != 0.0 else 1.0
+    q = min(max(q, -1.0), 1.0)
+    ca = cx * ax + cy * ay + cz * az
+    px_, py_, pz_ = normalize3(cx - ca * ax, cy - ca * ay, cz - ca * az)
+    sq = math.sqrt(max(0.0, 1.0 - q * q))
+    c2x, c2y, c2z = q * ax + sq * px_, q * ay + sq * py_, q * az + sq * pz_
+    z = 1.0 - u1 * (1.0 - (c2x * bx + c2y * by + c2z * bz))
+    cb = c2x * bx + c2y * by + c2z * bz
+    qx, qy, qz = normalize3(c2x - cb * bx, c2y - cb * by, c2z - cb * bz)
+    sz = math.sqrt(max(0.0, 1.0 - z * z))
+    return normalize3(z * bx + sz * qx, z * by + sz * qy, z * bz + sz * qz)
+
+
+@njit(**HELPER)
+def invert_cdf(cdf, lo_i, n, u):
+    """Bin k in [0, n) of cdf[lo_i : lo_i + n + 1] containing u, and the offset in the bin."""
+    lo, hi = 0, n  # search the last k with cdf[k] <= u
+    while hi - lo > 1:
+        mid = (lo + hi) // 2
+        if cdf[lo_i + mid] <= u:
+            lo = mid
+        else:
+            hi = mid
+    k = lo
+    a = cdf[lo_i + k]
+    b = cdf[lo_i + k + 1]
+    off = (u - a) / (b - a) if b > a else 0.5
+    return k, min(max(off, 0.0), 1.0 - 1e-12)
+
+
+@njit(**JIT)
+def sobol_rotated(table, shift, texel, s, d0, n, out):
+    """out[i, k] = frac(table[s[i], d0+k] + shift[texel[i], d0+k]), as TexelSampler.get."""
+    top = 1.0 - 2.0 ** -53
+    for i in range(texel.shape[0]):
+        si, ti = s[i], texel[i]
+        for k in range(n):
+            x = table[si, d0 + k] + shift[ti, d0 + k]
+            x -= math.floor(x)
+            out[i, k] = min(x, top)

@@ -7,8 +7,7 @@ import pytest
 import baker
 from baker.color import LUMA
 from baker.errors import SettingsError
-from baker.integrators import kernels as K
-from baker.integrators.guide import build
+from baker.integrators.guide import _guide_pdf, build, guide_bounce
 from baker.scene import triangle_areas
 
 from conftest import CORNELL_OBJ
@@ -18,7 +17,8 @@ def _cornell_guide(tpu=12.0):
     """The guide the bake would build for the Cornell box (light 1 cm under the ceiling)."""
     from baker.accel import Accel
     from baker.charts import build_atlas
-    from baker.integrators.path import FastPathIntegrator, PathSettings, SurfacePoints
+    from baker.integrators.fast_path import FastPathIntegrator
+    from baker.integrators.path import PathSettings, SurfacePoints
     from baker.lights import LightSampler
     from baker.envmap import Environment
     from baker.pipeline import load_scene
@@ -83,8 +83,8 @@ def test_guided_points_have_the_density_the_kernels_evaluate(cornell_guide):
     geo_n = np.ascontiguousarray(np.cross(*(np.diff(scene.triangle_positions(), axis=1)
                                             .transpose(1, 0, 2))), np.float64)
     geo_n /= np.linalg.norm(geo_n, axis=1, keepdims=True)
-    K.guide_bounce(P, Ns, Ns.copy(), np.full(n, o, np.int64), u, ug, 10.0, *g.sample_args(),
-                   geo_n, org, dirs, pdf_cos, above, tmax, hit, b1, b2, gt)
+    guide_bounce(P, Ns, Ns.copy(), np.full(n, o, np.int64), u, ug, 10.0, g.table, geo_n, org, dirs, pdf_cos,
+                 above, tmax, hit, b1, b2, gt)
     ok = hit >= 0
     assert 0.2 < ok.mean() <= 1.0  # most points fall inside their cell's triangle
     tri_pos = scene.triangle_positions().astype(np.float64)
@@ -96,7 +96,7 @@ def test_guided_points_have_the_density_the_kernels_evaluate(cornell_guide):
         return (tri_pos[t, 0] * (1 - c1 - c2)[:, None] + tri_pos[t, 1] * c1[:, None]
                 + tri_pos[t, 2] * c2[:, None])
 
-    pdf = np.array([K._guide_pdf(o, h, x1, x2, *g.pdf_args()) for h, x1, x2 in
+    pdf = np.array([_guide_pdf(o, h, x1, x2, g.table) for h, x1, x2 in
                     zip(hit[ok][:60_000], b1[ok][:60_000], b2[ok][:60_000])])
     assert (pdf > 0).all()
     scale = ok[: np.flatnonzero(ok)[59_999] + 1].size  # samples drawn to get 60k accepted
@@ -111,7 +111,7 @@ def test_guided_points_have_the_density_the_kernels_evaluate(cornell_guide):
         r1, r2 = rng.random(m), rng.random(m)
         flip = r1 + r2 > 1
         r1[flip], r2[flip] = 1 - r1[flip], 1 - r2[flip]
-        inside = np.array([K._guide_pdf(o, int(t), x1, x2, *g.pdf_args()) > 0 for x1, x2 in zip(r1, r2)])
+        inside = np.array([_guide_pdf(o, int(t), x1, x2, g.table) > 0 for x1, x2 in zip(r1, r2)])
         v = f(point(np.full(m, t), r1, r2)) * inside * area[t]
         ref += v.mean()
         ref_var += v.var() / m

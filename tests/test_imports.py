@@ -187,7 +187,7 @@ def test_validate_package_loads_its_parts_on_first_use():
 
 
 TRACER = ("embreex", "xatlas", "bpy", "baker.accel", "baker.charts", "baker.film",
-          "baker.integrators.path", "baker.integrators.kernels", "baker.integrators.radiosity.tracing",
+          "baker.integrators.path", "baker.integrators.fast_path", "baker.integrators.radiosity.tracing",
           "baker.raster", "baker.lights", "baker.pipeline",
           # the validator; not its package, its cli or its defaults (every baker run loads those)
           "baker.validate.bake", "baker.validate.reference", "baker.validate.stats",

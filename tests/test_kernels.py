@@ -10,7 +10,8 @@ import pytest
 from baker.accel import Accel
 from baker.charts import build_atlas
 from baker.envmap import Environment
-from baker.integrators.path import FastPathIntegrator, PathIntegrator, PathSettings, SurfacePoints
+from baker.integrators.fast_path import FastPathIntegrator, Tables
+from baker.integrators.path import PathIntegrator, PathSettings, SurfacePoints
 from baker.lights import LightSampler
 from baker.obj import load_obj
 from baker.raster import rasterize, sample_points
@@ -128,16 +129,16 @@ def test_direct_light_matches_reference_for_all_emitters_and_each_alone():
 
 @pytest.mark.parametrize("strategy", ["local", "power"])
 def test_light_sampling_matches_reference(strategy):
-    """_light_sample = LightSampler.sample, and _triangle_pdf = LightSampler.triangle_pdf, for
+    """light_sample = LightSampler.sample, and triangle_pdf = LightSampler.triangle_pdf, for
     every light kind, with local selection (the default) and by power."""
-    from baker.integrators import kernels as K
+    from baker.lights_compiled import light_sample, triangle_pdf
 
     sc = cornell_with_everything()
     ls = LightSampler(sc, strategy=strategy)
     assert ls.local == (strategy == "local")
     env = Environment(sc)
     acc = Accel(sc.positions, sc.triangles)
-    tb = K.Tables.build(sc, acc, ls, env)
+    tb = Tables.build(sc, acc, ls, env)
     rng = np.random.default_rng(0)
     n = 500
     p = rng.uniform([-1, 0, -1], [1, 2, 1], (n, 3))
@@ -148,8 +149,7 @@ def test_light_sampling_matches_reference(strategy):
     out = np.empty(10)
     scratch = np.empty(ls.num_analytic + 1)
     for i in range(n):
-        K._light_sample(p[i, 0], p[i, 1], p[i, 2], *nrm[i], u[i, 0], u[i, 1], u[i, 2],
-                        *tb.light_args(), scratch, out)
+        light_sample(p[i, 0], p[i, 1], p[i, 2], *nrm[i], u[i, 0], u[i, 1], u[i, 2], tb.lights, scratch, out)
         assert out[9] == ref.entry[i]
         assert np.allclose(out[:3], ref.wi[i], atol=1e-9)
         assert np.isclose(out[3], ref.dist[i]) or (np.isinf(out[3]) and np.isinf(ref.dist[i]))
@@ -160,37 +160,34 @@ def test_light_sampling_matches_reference(strategy):
             tri = ls.emissive_triangles[0]
             pdf = ls.triangle_pdf(np.array([tri]), p[i:i + 1], ref.wi[i:i + 1], ref.dist[i:i + 1],
                                   nrm[i:i + 1])[0]
-            k = K._triangle_pdf(tri, *p[i], *nrm[i], *ref.wi[i], ref.dist[i], tb.entry_of_tri,
-                                *tb.light_args(), scratch)
+            k = triangle_pdf(tri, *p[i], *nrm[i], *ref.wi[i], ref.dist[i], tb.lights, scratch)
             assert np.isclose(k, pdf, rtol=1e-9)
     assert ref.hittable.any() and (~ref.hittable).any()
 
 
 def test_environment_matches_reference():
-    from baker.integrators import kernels as K
+    from baker.envmap import env_eval_pdf, env_lookup, env_sample
 
     sc = cornell_with_everything()
     env = Environment(sc)
-    tb = K.Tables.build(sc, Accel(sc.positions, sc.triangles), LightSampler(sc), env)
+    et = env.table()
     rng = np.random.default_rng(1)
     u = rng.random((300, 2))
     d_ref, pdf_ref = env.sample(u)
     le = np.empty(3)
     for i in range(len(u)):
-        dx, dy, dz, pdf, mu, mv = K._env_sample(tb.env_mode, tb.env_func, tb.env_marg, tb.env_cond,
-                                               tb.env_from_map, u[i, 0], u[i, 1])
+        dx, dy, dz, pdf, mu, mv = env_sample(et, u[i, 0], u[i, 1])
         assert np.allclose([dx, dy, dz], d_ref[i], atol=1e-9)
         assert np.isclose(pdf, pdf_ref[i], rtol=1e-9)
-        K._env_lookup(tb.env_mode, tb.env_color, tb.env_img, mu, mv, le)  # at the sampled (u, v)
+        env_lookup(et, mu, mv, le)  # at the sampled (u, v)
         assert np.allclose(le, env.eval(d_ref[i:i + 1])[0], rtol=1e-9)
-        pe = K._env_eval_pdf(tb.env_mode, tb.env_color, tb.env_img, tb.env_func, tb.env_to_map,
-                             dx, dy, dz, le)
+        pe = env_eval_pdf(et, dx, dy, dz, le)
         assert np.isclose(pe, pdf_ref[i], rtol=1e-6)
         assert np.allclose(le, env.eval(d_ref[i:i + 1])[0], rtol=1e-9)
 
 
 def test_jittered_texel_points_match_raster():
-    """raster.TexelJitter (kernels.jitter_points) = raster.sample_points."""
+    """raster.TexelJitter (raster.jitter_points) = raster.sample_points."""
     from baker.raster import TexelJitter
 
     sc = cornell_with_everything()

@@ -8,7 +8,8 @@ import pytest
 
 from baker.accel import Accel
 from baker.envmap import Environment
-from baker.integrators.path import FastPathIntegrator, PathIntegrator, PathSettings, SurfacePoints
+from baker.integrators.fast_path import FastPathIntegrator
+from baker.integrators.path import PathIntegrator, PathSettings, SurfacePoints
 from baker.lights import LightSampler
 from baker.scene import Light, Material
 

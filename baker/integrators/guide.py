@@ -15,7 +15,7 @@ is picked with probability ``prob[o, c]`` for a vertex on object o, then a unifo
 the cell's square in image space, kept only if it falls inside the triangle that owns the
 cell (``owner``). A point of triangle t in cell c therefore has area density
 ``prob[o, c] * jac[t]`` (``jac``: cells per square metre of t) when ``owner[c] == t``, else 0
--- what the kernels evaluate for cosine bounces that hit a guided cell (`kernels._guide_pdf`).
+-- what the kernels evaluate for cosine bounces that hit a guided cell (`_guide_pdf`).
 
 The cells come from a short direct-light pilot (`path_bake.plan_guide`): reflected radiance
 albedo x (E/pi) of each texel, the leak guard's invalid texels included (the ceiling hidden
@@ -35,11 +35,17 @@ it makes the bake noisier.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
+from numba import njit
 
+from ..accel import ray_epsilon
 from ..color import LUMA
+from ..jit import HELPER, JIT
+from ..sampling import PI, concentric_disk, local_to_world
 
 CONTRAST = 4.0  # a cell is guided when brighter than this many times the mean radiance
 PILOT_SAMPLES = 8
@@ -50,7 +56,7 @@ DIMS = 2  # per guided vertex: technique, cell (the point in the cell uses the b
 
 @dataclass
 class Guide:
-    """Flat int64 / float64 tables read by `kernels.guide_bounce` / `guide_mix`.
+    """The guide's flat int64 / float64 tables (`table`: what `guide_bounce` / `guide_mix` read).
 
     base, width, height: (T,) offset of each triangle's atlas in the cell arrays (-1: none)
         and that atlas' size; q: (T,3,2) image coordinates of its corners; jac: (T,) cells
@@ -81,16 +87,33 @@ class Guide:
     y: np.ndarray
     depth: int = 2
 
-    def pdf_args(self):
-        return (self.base, self.width, self.height, self.q, self.jac, self.owner, self.cand,
-                self.prob)
-
-    def sample_args(self):
-        return self.pdf_args() + (self.cdf, self.alpha, self.tri, self.x, self.y, self.corner_pos)
+    @property
+    def table(self) -> "GuideTable":
+        """The tables the kernels read."""
+        return GuideTable(*(getattr(self, f) for f in GuideTable._fields))
 
     @property
     def cells(self) -> int:
         return int(self.tri.size)
+
+
+class GuideTable(NamedTuple):
+    """`Guide`'s arrays that the kernels read (the same names and meanings)."""
+
+    base: np.ndarray
+    width: np.ndarray
+    height: np.ndarray
+    q: np.ndarray
+    jac: np.ndarray
+    owner: np.ndarray
+    cand: np.ndarray
+    prob: np.ndarray
+    cdf: np.ndarray
+    alpha: np.ndarray
+    tri: np.ndarray
+    x: np.ndarray
+    y: np.ndarray
+    corner_pos: np.ndarray
 
 
 def build(scene, atlas, texel_sets, radiance, depth: int = 2,
@@ -179,3 +202,136 @@ def build(scene, atlas, texel_sets, radiance, depth: int = 2,
                  corner_pos=c64(p), tri_object=i64(tri_object), owner=i64(owner), cand=i64(cand),
                  prob=c64(prob), cdf=c64(cdf), alpha=c64(alpha), tri=i64(k_tri), x=i64(x),
                  y=i64(y), depth=int(depth))
+
+
+# ----------------------------------------------------------------------------- compiled
+
+
+@njit(**HELPER)
+def _guide_pdf(o, h, b1, b2, gt):
+    """Area density (1/m^2) with which `guide_bounce` picks the point (b1, b2) of triangle h
+    for a vertex on object o."""
+    g_base, g_w, g_h, g_q, g_jac = gt.base, gt.width, gt.height, gt.q, gt.jac
+    g_owner, g_cand, g_prob = gt.owner, gt.cand, gt.prob
+    base = g_base[h]
+    if base < 0:
+        return 0.0
+    b0 = 1.0 - b1 - b2
+    x = b0 * g_q[h, 0, 0] + b1 * g_q[h, 1, 0] + b2 * g_q[h, 2, 0]
+    y = b0 * g_q[h, 0, 1] + b1 * g_q[h, 1, 1] + b2 * g_q[h, 2, 1]
+    ix, iy = int(math.floor(x)), int(math.floor(y))
+    if ix < 0 or iy < 0 or ix >= g_w[h] or iy >= g_h[h]:
+        return 0.0
+    c = base + iy * g_w[h] + ix
+    k = g_cand[c]
+    if g_owner[c] != h or k < 0:
+        return 0.0
+    return g_prob[o, k] * g_jac[h]
+
+
+@njit(**JIT)
+def guide_bounce(P, Ns, Ng, obj, u, ug, extent, gt, geo_n, org, dirs, pdf_cos, above, tmax, g_hit, g_b1,
+                 g_b2, g_t):
+    """Guided bounces from vertices on objects obj (m,): a share g_alpha[obj] of the paths
+    bounce cosine-weighted (as `bounce_rays`,
+    tmax = inf, g_hit = -1); the others aim at a point y of a bright cell (`_guide_pdf`):
+    their ray is a shadow ray p -> y (tmax), and y (triangle g_hit, barycentrics g_b1, g_b2,
+    at distance g_t along dirs) becomes the next vertex if nothing blocks it. ug: (m, 2) technique and cell uniforms;
+    u[:, 5:7] place the cosine direction or the point in the cell. pdf_cos: cos/pi of the
+    direction taken; above: it leaves on the geometric normal's side (False: the path ends)."""
+    g_q, g_cdf, g_alpha, g_tri, g_x, g_y = gt.q, gt.cdf, gt.alpha, gt.tri, gt.x, gt.y
+    corner_pos = gt.corner_pos
+    m = P.shape[0]
+    n = g_cdf.shape[1]
+    for i in range(m):
+        o = obj[i]
+        g_hit[i] = -1
+        g_b1[i] = g_b2[i] = 0.0
+        tyx = tyy = tyz = 0.0
+        tmax[i] = np.float32(1e30)
+        nx, ny, nz = Ns[i, 0], Ns[i, 1], Ns[i, 2]
+        px, py, pz = P[i, 0], P[i, 1], P[i, 2]
+        if ug[i, 0] < g_alpha[o]:
+            dx, dy = concentric_disk(u[i, 5], u[i, 6])
+            dz = math.sqrt(max(0.0, 1.0 - dx * dx - dy * dy))
+            wx, wy, wz = local_to_world(dx, dy, dz, nx, ny, nz)
+        else:
+            above[i] = False
+            pdf_cos[i] = 0.0
+            dirs[i, 0], dirs[i, 1], dirs[i, 2] = 0.0, 0.0, 1.0
+            for c in range(3):
+                org[i, c] = np.float32(P[i, c])
+            lo, hi = 0, n
+            while lo < hi:
+                mid = (lo + hi) // 2
+                if g_cdf[o, mid] <= ug[i, 1]:
+                    lo = mid + 1
+                else:
+                    hi = mid
+            k = min(lo, n - 1)
+            h = g_tri[k]
+            qx, qy = g_x[k] + u[i, 5], g_y[k] + u[i, 6]
+            ax, ay = g_q[h, 0, 0], g_q[h, 0, 1]
+            bx, by = g_q[h, 1, 0], g_q[h, 1, 1]
+            cx, cy = g_q[h, 2, 0], g_q[h, 2, 1]
+            area2 = (bx - ax) * (cy - ay) - (by - ay) * (cx - ax)
+            if area2 == 0.0:
+                continue
+            b0 = ((cx - bx) * (qy - by) - (cy - by) * (qx - bx)) / area2
+            b1 = ((ax - cx) * (qy - cy) - (ay - cy) * (qx - cx)) / area2
+            b2 = 1.0 - b0 - b1
+            if b0 < 0.0 or b1 < 0.0 or b2 < 0.0:
+                continue  # outside the cell's triangle: this path ends here
+            yx = b0 * corner_pos[h, 0, 0] + b1 * corner_pos[h, 1, 0] + b2 * corner_pos[h, 2, 0]
+            yy = b0 * corner_pos[h, 0, 1] + b1 * corner_pos[h, 1, 1] + b2 * corner_pos[h, 2, 1]
+            yz = b0 * corner_pos[h, 0, 2] + b1 * corner_pos[h, 1, 2] + b2 * corner_pos[h, 2, 2]
+            vx, vy, vz = yx - px, yy - py, yz - pz
+            d = math.sqrt(vx * vx + vy * vy + vz * vz)
+            if not d > 0.0:
+                continue
+            wx, wy, wz = vx / d, vy / d, vz / d
+            gx, gy, gz = geo_n[h, 0], geo_n[h, 1], geo_n[h, 2]
+            if gx * wx + gy * wy + gz * wz > 0.0:
+                gx, gy, gz = -gx, -gy, -gz
+            eps_y = ray_epsilon(yx, yy, yz, extent)
+            g_hit[i], g_b1[i], g_b2[i] = h, b1, b2
+            tmax[i] = np.float32(-1.0)  # set below once the origin is known
+            tyx, tyy, tyz = yx + gx * eps_y, yy + gy * eps_y, yz + gz * eps_y
+        gd = Ng[i, 0] * wx + Ng[i, 1] * wy + Ng[i, 2] * wz
+        side = 1.0 if gd >= 0.0 else -1.0
+        eps = ray_epsilon(px, py, pz, extent)
+        for c in range(3):
+            org[i, c] = np.float32(P[i, c] + Ng[i, c] * side * eps)
+        if g_hit[i] >= 0:  # aim from the offset origin at y lifted towards p
+            sx_, sy_, sz_ = tyx - org[i, 0], tyy - org[i, 1], tyz - org[i, 2]
+            sl = math.sqrt(sx_ * sx_ + sy_ * sy_ + sz_ * sz_)
+            if not sl > 0.0:
+                g_hit[i] = -1
+                continue
+            wx, wy, wz = sx_ / sl, sy_ / sl, sz_ / sl
+            tmax[i] = np.float32(sl * (1.0 - 1e-5) - 4.0 * eps_y)
+            g_t[i] = sl  # the next vertex: y, lifted by one offset towards p
+            gd = Ng[i, 0] * wx + Ng[i, 1] * wy + Ng[i, 2] * wz
+        pdf_cos[i] = max(wx * nx + wy * ny + wz * nz, 0.0) / PI
+        above[i] = gd > 0.0 and pdf_cos[i] > 0.0
+        dirs[i, 0], dirs[i, 1], dirs[i, 2] = wx, wy, wz
+
+
+@njit(**JIT)
+def guide_mix(obj, gt, dirs, pdf_cos, above, tri, t, hu, hv, geo_n, pdf_mix, scale):
+    """The mixture's solid-angle density of each bounce, alpha cos/pi + (1 - alpha) x the
+    guide's density of the point hit (area density x t^2 / |cos|), and scale = cos/pi / it."""
+    for i in range(tri.shape[0]):
+        o = obj[i]
+        alpha = gt.alpha[o]
+        p = alpha * pdf_cos[i]
+        h = tri[i]
+        if above[i] and h >= 0 and alpha < 1.0:
+            pg = _guide_pdf(o, h, float(hu[i]), float(hv[i]), gt)
+            if pg > 0.0:
+                cos_y = abs(geo_n[h, 0] * dirs[i, 0] + geo_n[h, 1] * dirs[i, 1]
+                            + geo_n[h, 2] * dirs[i, 2])
+                th = float(t[i])
+                p += (1.0 - alpha) * pg * th * th / cos_y if cos_y > 0.0 else math.inf
+        pdf_mix[i] = p
+        scale[i] = pdf_cos[i] / p if p > 0.0 else 0.0

@@ -17,7 +17,8 @@ GAIN_CHECK_EVERY, GAIN_CHECK_MIN, GAIN_MAX = 16, 256, 64.0
 class PathBake(Integrator):
     def integrate(self, ctx: Context) -> Integrated:
         from ..raster import TexelJitter
-        from .path import FastPathIntegrator, PathSettings
+        from .fast_path import FastPathIntegrator
+        from .path import PathSettings
 
         cfg, stages = ctx.cfg, ctx.stages
         integ = FastPathIntegrator(ctx.scene, ctx.accel, ctx.lights, ctx.env)

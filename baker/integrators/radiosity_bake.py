@@ -16,7 +16,7 @@ class RadiosityBake(Integrator):
         RadiositySettings.from_bake(cfg)  # raises SettingsError for bad radiosity settings
 
     def integrate(self, ctx: Context) -> Integrated:
-        from .path import FastPathIntegrator
+        from .fast_path import FastPathIntegrator
         from .radiosity import TRANSPORT_FILE, bake_radiosity
 
         # the first bounce is the path tracer's next-event estimate (radiosity's docstring)

@@ -17,7 +17,8 @@ from ...raster import TexelJitter
 from ...sampling import TexelSampler, power_heuristic, sample_triangle
 from ...scene import triangle_areas
 from ...shading import interpolate, shading_normal
-from ..path import FastPathIntegrator, SurfacePoints
+from ..fast_path import FastPathIntegrator
+from ..path import SurfacePoints
 from .emitters import build_emitters
 from .settings import RadiositySettings
 from .solver import _norm, _series_rest
@@ -201,19 +202,15 @@ class RadiosityIntegrator:
 
     def _cosine(self, pts: SurfacePoints, u: np.ndarray):
         """Cosine rays at u (M,2) from ``pts``, traced: (wi, above, tri, t, bary)."""
-        from ..kernels import bounce_rays
+        from ..fast_path import Bounces, bounce_rays, vertices_of
 
         m = len(u)
         uu = np.zeros((m, 7))
         uu[:, 5:7] = u  # the kernel reads a path vertex's bounce dimensions
-        org, wi = np.empty((m, 3), np.float32), np.empty((m, 3))
-        pdf, above = np.empty(m), np.empty(m, np.bool_)
-        bounce_rays(np.ascontiguousarray(pts.position, np.float64),
-                    np.ascontiguousarray(pts.normal, np.float64),
-                    np.ascontiguousarray(pts.geo_normal, np.float64), uu, self.accel.extent,
-                    org, wi, pdf, above)
-        tri, t, hu, hv = self.accel.intersect(org, wi)
-        return wi, above, tri.astype(np.int64), t, np.column_stack([hu, hv]).astype(np.float64)
+        b = Bounces(np.empty((m, 3), np.float32), np.empty((m, 3)), np.empty(m), np.empty(m, np.bool_), np.ones(m))
+        bounce_rays(vertices_of(pts), uu, self.accel.extent, b)
+        tri, t, hu, hv = self.accel.intersect(b.org, b.dirs)
+        return b.dirs, b.above, tri.astype(np.int64), t, np.column_stack([hu, hv]).astype(np.float64)
 
     def _hit_patch(self, wi, tri, bary):
         """Patches that the hits (tri >= 0) land on, with weights.

@@ -1,0 +1,29 @@
+"""Compile options of the numba kernels (one place for every module that compiles some).
+
+``JIT``: a kernel called from Python: the GIL released so that batches run on every core,
+cached on disk, no fast-math (the kernels must compute what the numpy reference computes),
+numpy's error model (a division by zero gives inf / nan as numpy does, not an exception).
+
+``HELPER``: a per-vertex function called from kernels. Compiled without numba's reference
+counting, since the count updates on every array passed to a helper cost more than most
+helpers' own work (a light selection is a few comparisons); a helper therefore allocates
+nothing: its work arrays come from the kernel that calls it.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+JIT = dict(nogil=True, cache=True, fastmath=False, error_model="numpy")
+HELPER = dict(JIT, _nrt=False)
+
+
+def f64(a, shape=None) -> np.ndarray:
+    """``a`` as a C-contiguous float64 array (reshaped to ``shape`` if given): what kernels read."""
+    a = np.asarray(a, np.float64)
+    return np.ascontiguousarray(a.reshape(shape) if shape else a)
+
+
+def i64(a) -> np.ndarray:
+    """``a`` as a C-contiguous int64 array."""
+    return np.ascontiguousarray(np.asarray(a, np.int64))
