@@ -26,7 +26,7 @@ from .progress import CtrlC, Progress
 # Modules that add their own subcommands: each has ``add_cli(subparsers)``, whose subparser
 # sets ``run`` (args -> exit status) and may add ``--debug``. Every ``baker`` run imports them
 # to build its parser, so they import nothing heavy (numpy, the tracer) at module level.
-PLUGIN_COMMANDS = ("baker.validate.cli", "baker.relight")
+PLUGIN_COMMANDS = ("baker.validate.cli", "baker.relight", "baker.blender.gltf")
 
 
 def _parser() -> argparse.ArgumentParser:

@@ -124,14 +124,37 @@ def staged_directory(target: str | Path):
         raise
 
 
-def write_exr(path: str | Path, image: np.ndarray) -> None:
-    """Write (H, W, 3) float32 linear RGB as a half-free float EXR (ZIP compression)."""
+HALF_MAX = 65504.0  # the largest finite half float
+EXR_COMPRESSION = ("none", "rle", "zips", "zip", "piz", "pxr24", "b44", "b44a", "dwaa", "dwab")
+
+
+def exr_compression(name: str):
+    """The OpenEXR compression constant of ``name`` (one of `EXR_COMPRESSION`)."""
     import OpenEXR
 
-    img = np.ascontiguousarray(image, np.float32)
+    from .errors import SettingsError
+
+    if name not in EXR_COMPRESSION:
+        raise SettingsError(f"unknown EXR compression {name!r}", subject="exr_compression",
+                            fix=f"use one of {', '.join(EXR_COMPRESSION)}", code="E-SETTINGS")
+    return getattr(OpenEXR, f"{name.upper()}_COMPRESSION" if name != "none" else "NO_COMPRESSION")
+
+
+def to_half(image: np.ndarray) -> np.ndarray:
+    """(..., C) -> float16, round to nearest, clamped to +-65504 (no infinities): the half EXR
+    (`baker.encode` states its error)."""
+    return np.clip(np.asarray(image, np.float32), -HALF_MAX, HALF_MAX).astype(np.float16)
+
+
+def write_exr(path: str | Path, image: np.ndarray, half: bool = False, compression: str = "zip") -> None:
+    """Write (H, W, 3) linear RGB as an EXR: float32, or half floats (``half``: values rounded
+    to the nearest half, `to_half`), with ``compression`` (one of `EXR_COMPRESSION`)."""
+    import OpenEXR
+
+    img = to_half(image) if half else np.ascontiguousarray(image, np.float32)
     if img.ndim != 3 or img.shape[2] != 3:
         raise ValueError(f"expected (H, W, 3), got {img.shape}")
-    header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
+    header = {"compression": exr_compression(compression), "type": OpenEXR.scanlineimage}
     channels = {"RGB": img}
     with atomic_path(path) as tmp:
         with OpenEXR.File(header, channels) as f:
@@ -169,7 +192,8 @@ def srgb_decode(encoded: np.ndarray) -> np.ndarray:
 
 def preview(image: np.ndarray, exposure: float | None = None) -> np.ndarray:
     """(H, W, 3) uint8 preview: exposure to put the 99th percentile of lit texels near 0.8,
-    Reinhard-style shoulder, sRGB encoding."""
+    Reinhard-style shoulder, sRGB encoding. (A bake's previews use Blender's view transform
+    instead: `tonemap.preview`.)"""
     img = np.asarray(image, np.float32)
     lum = img @ LUMA.astype(np.float32)
     if exposure is None:
@@ -181,11 +205,12 @@ def preview(image: np.ndarray, exposure: float | None = None) -> np.ndarray:
     return (srgb_encode(x) * 255.0 + 0.5).astype(np.uint8)
 
 
-def write_png(path: str | Path, rgb8: np.ndarray) -> None:
+def write_png(path: str | Path, rgb8: np.ndarray, mode: str = "RGB") -> None:
+    """Write (H, W, 3) uint8 (``mode`` "RGB") or (H, W, 4) ("RGBA") as a PNG, atomically."""
     from PIL import Image
 
     with atomic_path(path) as tmp:
-        Image.fromarray(np.ascontiguousarray(rgb8), "RGB").save(tmp, format="PNG")
+        Image.fromarray(np.ascontiguousarray(rgb8), mode).save(tmp, format="PNG")
 
 
 def write_json(path: str | Path, data: dict) -> None:

@@ -12,10 +12,34 @@ nothing: its work arrays come from the kernel that calls it.
 
 from __future__ import annotations
 
+import hashlib
+import os
+from pathlib import Path
+
+import numba
 import numpy as np
+
+from .io import cache_root
 
 JIT = dict(nogil=True, cache=True, fastmath=False, error_model="numpy")
 HELPER = dict(JIT, _nrt=False)
+
+
+def _kernel_cache_dir() -> Path:
+    """Where numba keeps the compiled kernels: ``<cache_root>/numba/<digest>``, the digest of
+    every baker source file's size and modification time. numba checks only the file that
+    defines a kernel, not the files of the helpers it compiled in (a kernel in fast_path.py
+    calling a BSDF of materials.py kept the old BSDF after an edit of materials.py); a folder
+    per state of the package cannot serve stale code."""
+    h = hashlib.sha1()
+    for f in sorted(Path(__file__).parent.rglob("*.py")):
+        st = f.stat()
+        h.update(f"{f.name}:{st.st_size}:{st.st_mtime_ns};".encode())
+    return cache_root() / "numba" / h.hexdigest()[:16]
+
+
+if not os.environ.get("NUMBA_CACHE_DIR"):  # a user's own choice stands
+    numba.config.CACHE_DIR = str(_kernel_cache_dir())
 
 
 def f64(a, shape=None) -> np.ndarray:

@@ -2,8 +2,10 @@
 
 Reads ``v``, ``vt``, ``vn``, ``f`` (polygons fan-triangulated, negative indices), ``g``/``o``,
 ``usemtl``, ``mtllib`` (objects: see `_object_names`); from MTL ``Kd``, ``Ke`` and ``map_Kd``.
-Coordinates are kept as they are in the file (no axis conversion). Anything unparsable raises
-`InputError` with the line.
+Coordinates are kept as they are in the file (no axis conversion). What Blender's importer
+accepts but has no area is skipped and counted, not refused: two-vertex faces and ``l`` lines
+(loose edges: ``ObjectInfo.skipped_edges`` of the object they belong to), one-vertex faces and
+``p`` points (the ``report``). Anything unparsable raises `InputError` with the line.
 """
 
 from __future__ import annotations
@@ -81,8 +83,27 @@ def _load_texture(path: Path) -> np.ndarray:
     return srgb_decode(img).astype(np.float32)
 
 
-def load_obj(path: str | Path) -> Scene:
-    """Read an OBJ (and its MTL) into a validated Scene."""
+def _vertex_index(c: str, n: int, where: str) -> int:
+    """0-based position index of one ``l``/``p``/face corner token ('3', '3/1', '-2//4')."""
+    try:
+        i = int(c.split("/")[0])
+    except ValueError:
+        raise InputError(f"bad vertex index {c!r}", subject=where, fix="fix the file", code="E-BAD-OBJ") from None
+    j = i - 1 if i > 0 else n + i
+    if i == 0 or not 0 <= j < n:
+        raise InputError(f"vertex index {i} is out of range ({n} defined)", subject=where,
+                         fix="fix the indices", code="E-BAD-INDEX")
+    return j
+
+
+def load_obj(path: str | Path, report: dict | None = None) -> Scene:
+    """Read an OBJ (and its MTL) into a validated Scene.
+
+    report: if given, filled with what was skipped: ``{"two_vertex_faces": n, "lines": n
+    (line segments of ``l`` statements), "points": n (``p`` vertices and one-vertex faces)}``.
+    The loose edges (two-vertex faces and line segments) are also counted in each object's
+    ``ObjectInfo.skipped_edges``: the object of their group and material, else the first of
+    their group, else the first object."""
     path = Path(path)
     if not path.is_file():
         raise InputError("file not found", subject=f'file "{path}"',
@@ -97,6 +118,8 @@ def load_obj(path: str | Path) -> Scene:
     order: list[tuple] = []
     mtl: dict[str, dict] = {}
     cur_group, cur_mat = "default", None
+    skipped: dict[tuple, int] = {}  # (group, material) -> loose edges
+    counts = {"two_vertex_faces": 0, "lines": 0, "points": 0}
 
     def group():
         key = (cur_group, cur_mat)
@@ -121,10 +144,17 @@ def load_obj(path: str | Path) -> Scene:
                 p = _find_mtl(path, name)
                 if p is not None:
                     mtl.update(read_mtl(p))
+        elif key in ("l", "p") or (key == "f" and len(rest) < 3):
+            # loose edges and points: Blender's importer keeps them as edges / vertices, which
+            # have no area to bake; checked, counted and skipped
+            ids = [_vertex_index(c, len(v), where) for c in rest]
+            if key == "p" or len(ids) == 1:
+                counts["points"] += len(ids)
+            elif ids:
+                n_edges = len(ids) - 1
+                counts["two_vertex_faces" if key == "f" else "lines"] += 1 if key == "f" else n_edges
+                skipped[(cur_group, cur_mat)] = skipped.get((cur_group, cur_mat), 0) + n_edges
         elif key == "f":
-            if len(rest) < 3:
-                raise InputError(f"a face needs 3 or more vertices, got {len(rest)}", subject=where,
-                                 fix="fix the file", code="E-BAD-OBJ")
             corners = []
             for c in rest:
                 idx = c.split("/")
@@ -189,7 +219,27 @@ def load_obj(path: str | Path) -> Scene:
         raise InputError("the file has no faces", subject=f'file "{path}"',
                          fix="export a mesh with faces", code="E-EMPTY-SCENE")
     scene = from_objects(meshes, materials, textures=tuple(textures), source=str(path))
+    if skipped:
+        scene = _with_skipped_edges(scene, order, skipped)
+    if report is not None:
+        report.update(counts)
     return validate(_fix_flat_normals(scene))
+
+
+def _with_skipped_edges(scene: Scene, order: list[tuple], skipped: dict[tuple, int]) -> Scene:
+    """``ObjectInfo.skipped_edges`` from the loose edges counted per (group, material)."""
+    from dataclasses import replace
+
+    per = [0] * len(order)
+    for key, n in skipped.items():
+        if key in order:
+            k = order.index(key)
+        else:
+            k = next((j for j, o in enumerate(order) if o[0] == key[0]), 0)
+        per[k] += n
+    objects = tuple(replace(o, skipped_edges=o.skipped_edges + n) if n else o
+                    for o, n in zip(scene.objects, per))
+    return replace(scene, objects=objects)
 
 
 def _object_names(pieces: list[tuple]) -> dict[tuple, str]:

@@ -48,6 +48,7 @@ class BakeResult:
     variances: list = field(default_factory=list)  # (H,W,3) float32 variance of each texel's mean
     raw: list = field(default_factory=list)  # denoised bakes: the (H,W,3) raw lightmaps, else []
     transport: object = None  # radiosity: the Transport saved as transport.npz (relighting)
+    stitch: object = None  # seams.Stitch saved as seams.npz (relighting stitches with it), or None
 
     @property
     def stats(self) -> dict:
@@ -114,12 +115,15 @@ def _emitters(scene: Scene, env) -> list[dict]:
 
 def bake(source=None, *, out: str | Path | None = None, write: bool = True,
          progress: Callable[[str, float], None] | None = None,
-         cancel: Callable[[], bool] | None = None, **settings) -> BakeResult:
+         cancel: Callable[[], bool] | None = None, lightmapped_blend: str | Path | None = None,
+         **settings) -> BakeResult:
     """Bake lightmaps.
 
     source:   .blend / .obj / .npz path or a Scene (None: the bundled Cornell box)
     out:      output folder (default ``baked/<input stem>/``); ``write=False`` writes nothing
     progress: ``progress(stage, fraction)`` callback; cancel: returns True to stop
+    lightmapped_blend: a .blend that already carries these lightmap UVs (the Blender add-on's
+              open file, saved as a copy), written as the output's lightmapped.blend
     settings: fields of `BakeSettings` (`baker.settings.SETTINGS`)
     """
     t0 = time.perf_counter()
@@ -157,9 +161,11 @@ def bake(source=None, *, out: str | Path | None = None, write: bool = True,
                           time.perf_counter() - t0)
     finally:
         ctx.accel.close()
+    if lightmapped_blend is not None:
+        result.manifest["blend"] = "lightmapped.blend"
     if write:
         with run.stage("write"):
-            write_outputs(result, source)
+            write_outputs(result, source, lightmapped_blend)
         result.manifest["stats"]["seconds"] = round(time.perf_counter() - t0, 3)
     return result
 
@@ -173,7 +179,9 @@ def load(source, cfg: BakeSettings) -> Loaded:
     # negligible negative world-map pixels are always repaired, material ones on request;
     # validate refuses what is left
     scene, note = clamp_negative_world(scene, force=cfg.clamp_world)
-    return Loaded(validate(scene), [note] if note else [])
+    from .scene import scene_notes  # materials Cycles baked or approximated, loose edges skipped
+
+    return Loaded(validate(scene), ([note] if note else []) + scene_notes(scene))
 
 
 def charts(loaded: Loaded, cfg: BakeSettings) -> Charted:
@@ -184,7 +192,7 @@ def charts(loaded: Loaded, cfg: BakeSettings) -> Charted:
     atlas = build_atlas(loaded.scene, texels_per_unit=cfg.texels_per_unit, max_size=cfg.max_size,
                         padding=cfg.padding, keep_uvs=cfg.keep_uvs)
     scene = loaded.scene.with_lightmap_uvs(atlas.uvs, atlas.object_atlas)
-    return Charted(scene, atlas, preflight(scene, atlas, cfg), loaded.warnings)
+    return Charted(scene, atlas, preflight(scene, atlas, cfg), loaded.warnings + list(getattr(atlas, "notes", ())))
 
 
 def texels(charted: Charted, cfg: BakeSettings, stages: Stages) -> Context:
@@ -218,7 +226,7 @@ def integrate(ctx: Context) -> Integrated:
     """The light at every texel, by the integrator ``ctx.cfg.method`` names."""
     from . import integrators
 
-    return integrators.get(ctx.cfg.method)().integrate(ctx)
+    return integrators.get(ctx.cfg.integrator)().integrate(ctx)
 
 
 def denoise(integrated: Integrated) -> Denoised:
@@ -229,8 +237,10 @@ def denoise(integrated: Integrated) -> Denoised:
 
 def post(source, out_dir: Path | None, ctx: Context, integrated: Integrated, denoised: Denoised,
          seconds: float) -> BakeResult:
-    """The manifest, and the result that holds it."""
+    """The lightmaps finished (`finish`: dilation guarantee, seams), the manifest, and the
+    result that holds them."""
     atlases = integrated.atlases
+    lightmaps, seam_stats = finish(ctx, denoised.lightmaps)
     manifest = _manifest(source, ctx.scene, ctx.atlas, ctx.cfg, ctx.env, seconds, integrated.rays,
                          sum(int(t.valid.sum()) for t in ctx.texel_sets),
                          ctx.warnings + integrated.warnings)
@@ -248,9 +258,54 @@ def post(source, out_dir: Path | None, ctx: Context, integrated: Integrated, den
 
         manifest["denoiser"] = describe()
     manifest.update(integrated.manifest)
-    return BakeResult(out_dir, ctx.scene, ctx.atlas, denoised.lightmaps, manifest, ctx.texel_sets,
+    stitch = None
+    if seam_stats is not None:
+        manifest["seams"], stitch = seam_entry(seam_stats)
+    manifest["view"] = scene_view(source, ctx.cfg).as_dict()
+    manifest["exr"] = {"type": "half" if ctx.cfg.exr_half else "float", "compression": ctx.cfg.exr_compression}
+    for entry in manifest["atlases"]:
+        for enc in ctx.cfg.encoding_list:
+            entry[enc] = f"lightmap_{entry['index']:02d}_{enc}.png"
+    return BakeResult(out_dir, ctx.scene, ctx.atlas, lightmaps, manifest, ctx.texel_sets,
                       [a.film for a in atlases], variances=[a.variance for a in atlases],
-                      raw=denoised.raw, transport=integrated.transport)
+                      raw=denoised.raw, transport=integrated.transport, stitch=stitch)
+
+
+def scene_view(source, cfg: BakeSettings):
+    """The previews' view settings (a tonemap.ViewSettings): the .blend's own colour management
+    (`baker.blender.render.view_settings`), Blender's defaults for a new scene for anything
+    else, with the ``view_transform`` / ``look`` / ``exposure`` / ``gamma`` given in their place."""
+    from .tonemap import ViewSettings
+
+    base = ViewSettings()
+    given = (cfg.view_transform, cfg.look, cfg.exposure, cfg.gamma)
+    is_blend = not isinstance(source, Scene) and Path(source).suffix.lower() == ".blend"
+    if is_blend and any(v is None for v in given):
+        from .blender.render import view_settings
+
+        base = ViewSettings.of(view_settings(source))
+    return base.override(*given)
+
+
+def seam_entry(stats: dict) -> tuple[dict, object]:
+    """The manifest's ``seams`` of `seams.stitch_lightmaps`' stats, and the stitch itself
+    (written as seams.npz, for baker relight; None when nothing was stitched)."""
+    stats = dict(stats)
+    stitch = stats.pop("stitch", None)
+    return dict(stats, file="seams.npz" if stitch is not None else None), stitch
+
+
+def finish(ctx: Context, lightmaps: list) -> tuple[list, dict | None]:
+    """post: every texel a bilinear lookup in a chart reads filled (`post.guarantee`), then,
+    unless ``--no-seams``, the seams stitched (`seams.stitch_lightmaps`; its stats, else None)."""
+    from .post import guarantee
+
+    lightmaps = guarantee(lightmaps, ctx.texel_sets, ctx.cfg.dilate)
+    if not ctx.cfg.seams:
+        return lightmaps, None
+    from .seams import stitch_lightmaps
+
+    return stitch_lightmaps(ctx.scene, ctx.atlas, ctx.texel_sets, lightmaps)
 
 
 SECONDS_PER_RAY = 8e-7  # one core, compiled kernels and Embree together (Cornell box, measured)
@@ -314,6 +369,8 @@ def _manifest(source, scene, atlas, cfg, env, seconds, rays, texels, warnings) -
                      "width": w, "height": h} for i, (w, h) in enumerate(atlas.sizes)],
         "objects": [{"name": o.name, "atlas": int(atlas.object_atlas[i])}
                     for i, o in enumerate(scene.objects) if o.bake],
+        # instances of one mesh share an unwrap: lightmap UV = shared UV x scale + offset
+        "instances": atlas.instance_records(scene),
         "emitters": _emitters(scene, env),
         "settings": {k: v for k, v in dataclasses.asdict(cfg).items()},
         "stats": {"seconds": round(seconds, 3), "rays": int(rays), "texels": int(texels),
@@ -322,24 +379,46 @@ def _manifest(source, scene, atlas, cfg, env, seconds, rays, texels, warnings) -
     }
 
 
-def write_outputs(result: BakeResult, source) -> None:
-    """Write every output into a staging folder, then swap it in place of ``out_dir``."""
-    from .io import preview, staged_directory, write_exr, write_json, write_png
+def write_encodings(stage: Path, entry: dict, image) -> None:
+    """The 8-bit encodings the manifest's atlas ``entry`` names (`baker.encode`), as RGBA PNGs."""
+    from .encode import ENCODERS
+    from .io import write_png
+
+    for name, encoder in ENCODERS.items():
+        if name in entry:
+            write_png(stage / entry[name], encoder(image), mode="RGBA")
+
+
+def write_outputs(result: BakeResult, source, lightmapped_blend: str | Path | None = None) -> None:
+    """Write every output into a staging folder, then swap it in place of ``out_dir``;
+    ``lightmapped_blend`` (a .blend already carrying the lightmap UVs) is copied as the
+    lightmapped .blend instead of one made from ``source``."""
+    from . import tonemap
+    from .io import staged_directory, write_exr, write_json, write_png
     from .scene import save
 
+    m = result.manifest
+    exr = {"half": m.get("exr", {}).get("type") == "half", "compression": m.get("exr", {}).get("compression", "zip")}
     with staged_directory(result.out_dir) as stage:
-        for a, img in zip(result.manifest["atlases"], result.lightmaps):
-            write_exr(stage / a["file"], img)
-            write_png(stage / a["preview"], preview(img))
-        for a, var in zip(result.manifest["atlases"], result.variances):
-            if "variance" in a:
-                write_exr(stage / a["variance"], var)
-        for a, img in zip(result.manifest["atlases"], result.raw):
-            write_exr(stage / a["raw"], img)
+        for a, img in zip(m["atlases"], result.lightmaps):
+            write_exr(stage / a["file"], img, **exr)
+            write_png(stage / a["preview"], tonemap.preview(img, m["view"]))
+            write_encodings(stage, a, img)
+        for a, var in zip(m["atlases"], result.variances):
+            if "variance" in a:  # the variance stays float32: its small values underflow in half
+                write_exr(stage / a["variance"], var, compression=exr["compression"])
+        for a, img in zip(m["atlases"], result.raw):
+            write_exr(stage / a["raw"], img, **exr)
         save(result.scene, stage / "scene.npz")
+        if result.stitch is not None:
+            result.stitch.save(stage / m["seams"]["file"])
         if result.transport is not None:
             result.transport.save(stage / result.manifest["transport"])
-        if result.manifest["blend"]:
+        if lightmapped_blend is not None:
+            import shutil
+
+            shutil.copyfile(lightmapped_blend, stage / result.manifest["blend"])
+        elif result.manifest["blend"]:
             from .blender.writeback import write_lightmapped_blend
 
             write_lightmapped_blend(source, stage / result.manifest["blend"], result.scene,

@@ -32,6 +32,56 @@ def texel_image(pixel: np.ndarray, values, width: int, height: int, rings: int =
     return img
 
 
+def footprint(pixel: np.ndarray, width: int, height: int) -> np.ndarray:
+    """(height, width) bool: every texel a bilinear lookup inside the charts can read -- the
+    texels the charts' triangles touch (``pixel``, flat indices: every texel of a
+    raster.Texels, valid or not) and their 8 neighbours."""
+    from .texels import scatter
+
+    return _grow(scatter(pixel, np.ones(len(pixel), bool), width, height, False))
+
+
+def fill_footprint(image: np.ndarray, filled: np.ndarray, need: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The dilation guarantee: ``image`` (H,W,C) with every texel of ``need`` (H,W) bool that
+    ``filled`` (H,W) bool lacks filled by further rings of `dilate` (as many as it takes);
+    texels outside ``need`` and filled ones are unchanged. Returns (image float32, filled).
+    An atlas with no filled texel at all is returned as it is."""
+    filled = np.asarray(filled, bool)
+    missing = need & ~filled
+    if not missing.any() or not filled.any():
+        return np.asarray(image, np.float32), filled
+    grown, grown_mask = dilate(image, filled, int(max(image.shape[:2])))
+    out = np.array(image, np.float32)
+    out[missing] = grown[missing]
+    return out, filled | (missing & grown_mask)
+
+
+def guarantee(images: list[np.ndarray], texel_sets, rings: int) -> list[np.ndarray]:
+    """The bake's dilation guarantee: each atlas image (H,W,3) with every texel of its charts'
+    bilinear `footprint` filled (`guarantee_image`), for raster.Texels ``texel_sets``."""
+    return [guarantee_image(img, tx.pixel, tx.pixel[tx.valid], rings) for img, tx in zip(images, texel_sets)]
+
+
+def guarantee_image(image: np.ndarray, pixel: np.ndarray, valid_pixel: np.ndarray, rings: int) -> np.ndarray:
+    """`fill_footprint` of one atlas image (H,W,C): ``pixel`` (N,) the flat pixels of all its
+    texels (valid or not: the footprint), ``valid_pixel`` those of the baked ones, which the
+    bake's ``rings`` rings of `dilate` grew into the texels it filled."""
+    from .texels import scatter
+
+    h, w = image.shape[:2]
+    filled = scatter(valid_pixel, np.ones(len(valid_pixel), bool), w, h, False)
+    for _ in range(int(rings)):
+        filled = _grow(filled)
+    return fill_footprint(image, filled, footprint(pixel, w, h))[0]
+
+
+def _grow(mask: np.ndarray) -> np.ndarray:
+    """(H,W) bool grown by one ring of 8-neighbours (numpy: relight loads no scipy)."""
+    pad = np.pad(mask, 1)
+    rows = pad[:-2] | pad[1:-1] | pad[2:]
+    return rows[:, :-2] | rows[:, 1:-1] | rows[:, 2:]
+
+
 def dilate(image: np.ndarray, filled: np.ndarray, iterations: int = 4) -> tuple[np.ndarray, np.ndarray]:
     """Grow filled texels into empty neighbours (mean of the filled 8-neighbours), so bilinear
     and mip-mapped lookups near chart borders do not fetch black gutter texels.

@@ -72,3 +72,41 @@ class CtrlC:
 
         if self.previous is not None:
             signal.signal(signal.SIGINT, self.previous)
+
+
+class JsonLines:
+    """Progress as one JSON object per line on ``stream`` (default stdout), for a process that
+    another one watches (the Blender add-on's background bake): ``{"stage": "bake",
+    "fraction": 0.42}``; `event` writes any other record (``{"done": ...}``, ``{"error": ...}``).
+    A stage's fraction is written when it has moved by ``step`` or more since the last line."""
+
+    def __init__(self, stream=None, step: float = 0.01):
+        self.stream, self.step, self.last = stream, step, (None, -1.0)
+
+    def __call__(self, stage: str, frac: float) -> None:
+        frac = float(min(max(frac, 0.0), 1.0))
+        if stage == self.last[0] and abs(frac - self.last[1]) < self.step and frac < 1.0:
+            return
+        self.last = (stage, frac)
+        self.event({"stage": stage, "fraction": round(frac, 4)})
+
+    def event(self, record: dict) -> None:
+        import json
+
+        out = self.stream or sys.stdout
+        out.write(json.dumps(record) + "\n")
+        out.flush()
+
+
+def parse_line(line: str) -> dict | None:
+    """A record `JsonLines` wrote, or None for any other line (a library's own output)."""
+    import json
+
+    line = line.strip()
+    if not line.startswith("{"):
+        return None
+    try:
+        record = json.loads(line)
+    except ValueError:
+        return None
+    return record if isinstance(record, dict) else None

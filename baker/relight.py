@@ -47,6 +47,23 @@ def parse_emitters(items: list[str]) -> dict[str, float]:
     return out
 
 
+def _prepare_preview(view: dict | None):
+    """A started thread that builds the previews' OpenColorIO processor for the bake's view
+    (cached in `baker.tonemap`), or None: it runs while the denoiser does, which releases the
+    interpreter, so its tenth of a second is not added to the relight."""
+    if not view:
+        return None
+    import threading
+
+    import numpy as np
+
+    from .tonemap import preview as view_preview
+
+    th = threading.Thread(target=view_preview, args=(np.zeros((1, 1, 3), np.float32), view), daemon=True)
+    th.start()
+    return th
+
+
 def relight(folder, scales: dict[str, float], out=None) -> dict:
     """Relight a radiosity bake in ``folder`` for new emitter ``scales`` {name: scale};
     write the result to ``out`` (default: ``folder``, replaced atomically). Returns the new
@@ -65,6 +82,7 @@ def relight(folder, scales: dict[str, float], out=None) -> dict:
         raise InputError("this bake has no radiosity transport", subject=f'folder "{folder}"',
                          fix="re-bake with --method radiosity (within its memory limit)",
                          code="E-NO-TRANSPORT")
+    warm = _prepare_preview(manifest.get("view"))
     # the form factors (95 % of the file) are read only for a transport that must be solved
     tp = Transport.load(resolve_inside(folder, name, what="transport"), form_factors=False)
     names = [e[0] for e in tp.emitters]
@@ -84,19 +102,44 @@ def relight(folder, scales: dict[str, float], out=None) -> dict:
         images = [denoise_atlas(img, tp.valid_mask(i), None, tp.dilate) for i, img in enumerate(raw)]
     else:
         raw = []
+    from .post import guarantee_image  # the bake's dilation guarantee (pipeline.finish)
+
+    images = [guarantee_image(img, tp.texel_pixel[tp.texel_atlas == i],
+                              tp.texel_pixel[(tp.texel_atlas == i) & tp.texel_valid], tp.dilate)
+              for i, img in enumerate(images)]
+    seams = (manifest.get("seams") or {}).get("file")
+    if seams:  # the bake's seam stitch, on the same seams (seams.Stitch)
+        from .seams import Stitch
+
+        images = Stitch.load(resolve_inside(folder, seams, what="seams"))(images)
     target = Path(out) if out is not None else folder
     new = dict(manifest)
     new["relight"] = {"scales": dict(zip(names, map(float, s))), "from": str(folder),
                       "solved": solved,  # False: a sum of the stored per-emitter solutions
                       "iterations": len(res), "residuals": [float(f"{x:.4g}") for x in res],
                       "seconds": round(time.perf_counter() - t0, 4)}
+    if warm is not None:
+        warm.join()
     with staged_directory(target) as stage:
+        exr = new.get("exr", {})  # the bake's EXR type and compression
+        exr = {"half": exr.get("type") == "half", "compression": exr.get("compression", "zip")}
         for a, img in zip(new["atlases"], images):
-            write_exr(stage / a["file"], img)
-            write_png(stage / a["preview"], preview(img))
+            write_exr(stage / a["file"], img, **exr)
+            if "view" in new:  # the bake's view transform (tonemap.py)
+                from .tonemap import preview as view_preview
+
+                write_png(stage / a["preview"], view_preview(img, new["view"]))
+            else:
+                write_png(stage / a["preview"], preview(img))
         for a, img in zip(new["atlases"], raw):
-            write_exr(stage / a["raw"], img)
-        written = {a[k] for a in new["atlases"] for k in ("file", "preview", "raw") if k in a}
+            write_exr(stage / a["raw"], img, **exr)
+        from .encode import ENCODERS  # the bake's 8-bit encodings, of the new light
+
+        for a, img in zip(new["atlases"], images):
+            for enc, encoder in ENCODERS.items():
+                if enc in a:
+                    write_png(stage / a[enc], encoder(img), mode="RGBA")
+        written = {a[k] for a in new["atlases"] for k in ("file", "preview", "raw", *ENCODERS) if k in a}
         for f in folder.iterdir():
             if f.is_file() and not f.is_symlink() and f.name not in written and f.name != "manifest.json":
                 try:

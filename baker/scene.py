@@ -10,6 +10,7 @@ string, so any process can load it without Blender.
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 
@@ -25,7 +26,15 @@ AREA_SHAPES = ("SQUARE", "RECTANGLE", "DISK", "ELLIPSE")
 @dataclass(frozen=True)
 class ObjectInfo:
     """One mesh object. Its triangles are ``tri_start : tri_start + tri_count`` of the scene,
-    its vertices ``vert_start : vert_start + vert_count`` (triangles index global vertices)."""
+    its vertices ``vert_start : vert_start + vert_count`` (triangles index global vertices).
+
+    ``mesh_key``: objects with the same non-empty key have the same local-space mesh (same
+    vertices and triangles in the same order; only the world matrix differs, a mirroring one
+    included, where the triangles' corners 1 and 2 are swapped): linked duplicates, collection
+    and geometry-nodes instances of one mesh. They may share one unwrap. "" (bundles written
+    before it, OBJ files): the object shares nothing.
+    ``skipped_edges``: loose edges of the evaluated mesh (two-vertex faces among them: Blender
+    stores those as loose edges); they have no area and are not baked."""
 
     name: str
     tri_start: int
@@ -33,22 +42,76 @@ class ObjectInfo:
     vert_start: int
     vert_count: int
     bake: bool = True  # False: casts shadows and bounces light but gets no lightmap
+    mesh_key: str = ""
+    skipped_edges: int = 0
 
 
 @dataclass(frozen=True)
 class Material:
-    """A diffuse material. ``base_color_texture`` indexes ``Scene.textures`` (-1: none); the
-    texture, when present, multiplies ``base_color`` and is read through ``Scene.corner_uvs``.
-    ``emission`` is emission colour x strength: emitted radiance, W/(m^2 sr) per channel."""
+    """A surface as Cycles' Principled BSDF describes it (Blender 4.5 input names in brackets).
+
+    Colours are linear Rec.709; texture indices index ``Scene.textures`` (-1: none), read
+    through ``Scene.corner_uvs`` (one UV map per material).
+
+    base_color:     (Base Color) albedo of the diffuse part, F0 of the metal, tint of the
+                    transmitted light (sqrt(base) at each interface, so base through a pane);
+                    ``base_color_texture`` multiplies it
+    emission:       (Emission Color x Emission Strength) emitted radiance, W/(m^2 sr) per
+                    channel; ``emission_texture`` multiplies it
+    metallic:       (Metallic) 0..1, weight of the metal lobe (GGX, Cycles' F82-tint Fresnel:
+                    F0 = base colour, F82 tint = specular tint)
+    roughness:      (Roughness) 0..1 of every lobe; GGX alpha = roughness**2
+    ior:            (IOR) of the dielectric reflection and of the transmission
+    specular:       (Specular IOR Level) dielectric F0 = ((ior-1)/(ior+1))^2 x 2 x specular
+                    (0.5: F0 from the IOR alone; 0: no dielectric reflection); Cycles turns
+                    the scaled F0 back into an IOR for that reflection
+    specular_tint:  (Specular Tint) multiplies the dielectric F0 (normal incidence; grazing
+                    stays white)
+    transmission:   (Transmission Weight) 0..1, weight of the refracting lobe (a solid glass
+                    interface at ``ior``)
+    alpha:          (Alpha) 0..1 coverage: 1 - alpha of the light passes straight through,
+                    unchanged; ``alpha_texture`` multiplies it (its channel 0; all three
+                    channels hold the alpha)
+    fallback:       inputs baker could not read from the node tree and Cycles baked to images
+                    (`baker.blender.material_bake`), e.g. ("Base Color", "Alpha")
+    approximations: what baker reads differently from Cycles, one phrase each (coat, sheen,
+                    subsurface, a textured roughness taken as its mean, ...)
+
+    Lobe weights as in Cycles' Principled: metal x metallic, glass x (1 - metallic) x
+    transmission, diffuse (Lambertian) x base x (1 - metallic) x (1 - transmission) layered
+    under the dielectric reflection (it gets what that reflection leaves); everything,
+    emission included, x alpha. Defaults are Cycles' Principled defaults but for ``specular``:
+    0, so that a Material made in code (an OBJ's, a test's) is the Lambertian of its base colour
+    unless it says otherwise (the Blender bridge sets every field it reads); `load` reads
+    bundles written before these fields existed the same way (they were diffuse only).
+    """
 
     name: str
     base_color: tuple[float, float, float] = (0.8, 0.8, 0.8)
     base_color_texture: int = -1
     emission: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    emission_texture: int = -1
+    metallic: float = 0.0
+    roughness: float = 0.5
+    ior: float = 1.5
+    specular: float = 0.0
+    specular_tint: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    transmission: float = 0.0
+    alpha: float = 1.0
+    alpha_texture: int = -1
+    fallback: tuple[str, ...] = ()
+    approximations: tuple[str, ...] = ()
 
     @property
     def is_emissive(self) -> bool:
         return max(self.emission) > 0.0
+
+    @property
+    def diffuse_weight(self) -> tuple[float, float, float]:
+        """Constant diffuse albedo base x (1 - metallic) x (1 - transmission) x alpha (textures
+        not applied; without the dielectric layer's own loss)."""
+        k = (1.0 - self.metallic) * (1.0 - self.transmission) * self.alpha
+        return tuple(float(c * k) for c in self.base_color)
 
 
 @dataclass(frozen=True)
@@ -167,6 +230,31 @@ class Scene:
                        lightmap_atlas=np.asarray(atlas_of_object, np.int32))
 
 
+def scene_notes(scene: Scene) -> list[str]:
+    """What extraction read differently from Cycles or left out, for the manifest's warnings
+    and the terminal: materials Cycles baked to images (`Material.fallback`), each kind of
+    approximation with the materials it concerns, loose edges skipped. [] when none."""
+    notes = []
+    for m in scene.materials:
+        if m.fallback:
+            notes.append(f'material "{m.name}": {", ".join(m.fallback)} baked to images by Cycles '
+                         "(a node tree baker cannot read)")
+    kinds: dict[str, list[str]] = {}
+    for m in scene.materials:
+        for a in m.approximations:
+            kinds.setdefault(a, []).append(m.name)
+    for a, names in kinds.items():
+        shown = ", ".join(f'"{n}"' for n in names[:5]) + (f" and {len(names) - 5} more" if len(names) > 5 else "")
+        notes.append(f"material{'s' if len(names) > 1 else ''} {shown}: {a}")
+    skipped = [(o.name, o.skipped_edges) for o in scene.objects if o.skipped_edges]
+    if skipped:
+        total = sum(n for _, n in skipped)
+        where = ", ".join(f'"{n}" ({k})' for n, k in skipped[:5]) + (" ..." if len(skipped) > 5 else "")
+        notes.append(f"{total} loose edge{'s' if total > 1 else ''} (two-vertex faces among them) have no "
+                     f"area and are not baked: {where}")
+    return notes
+
+
 def triangle_areas(corners: np.ndarray) -> np.ndarray:
     """(T, 3, 3) corner positions (`Scene.triangle_positions` or a part of it) -> (T,) float64
     world areas."""
@@ -219,6 +307,8 @@ def validate(scene: Scene) -> Scene:
     if scene.tri_material.min() < 0 or scene.tri_material.max() >= len(scene.materials):
         raise InputError("a triangle refers to a missing material", subject="scene",
                          fix="assign a material to every face", code="E-BAD-MATERIAL")
+    for m in scene.materials:
+        _check_material(m, len(scene.textures), scene.world.texture)
     area2 = 2.0 * triangle_areas(scene.triangle_positions())
     ext = float(np.ptp(scene.positions, axis=0).max()) if V else 0.0
     degenerate = area2 <= (1e-12 * max(ext, 1e-6) ** 2)
@@ -238,6 +328,34 @@ def validate(scene: Scene) -> Scene:
             raise InputError(f"image {tex_i} contains NaN or infinite pixels", subject="texture",
                              fix="fix or replace the image", code="E-NAN-IMAGE")
     return scene
+
+
+_UNIT_FIELDS = ("metallic", "roughness", "transmission", "alpha")
+_TEXTURE_FIELDS = ("base_color_texture", "emission_texture", "alpha_texture")
+
+
+def _check_material(m: Material, n_textures: int, world_texture: int) -> None:
+    """InputError E-BAD-MATERIAL for a material whose values Cycles could not have given."""
+    subject = f'material "{m.name}"'
+    colours = {"base_color": m.base_color, "emission": m.emission, "specular_tint": m.specular_tint}
+    for name, c in colours.items():
+        if len(c) != 3 or not all(math.isfinite(x) and x >= 0 for x in c):
+            raise InputError(f"{name} {tuple(c)} is not three finite values >= 0", subject=subject,
+                             fix="fix the material's colour", code="E-BAD-MATERIAL")
+    for name in _UNIT_FIELDS:
+        v = getattr(m, name)
+        if not (math.isfinite(v) and 0.0 <= v <= 1.0):
+            raise InputError(f"{name} {v} is outside [0, 1]", subject=subject,
+                             fix=f"set the material's {name} between 0 and 1", code="E-BAD-MATERIAL")
+    if not (math.isfinite(m.ior) and m.ior > 0) or not (math.isfinite(m.specular) and m.specular >= 0):
+        raise InputError(f"ior {m.ior} / specular {m.specular}: the IOR must be > 0 and the specular "
+                         "level >= 0", subject=subject, fix="fix the material's IOR or Specular IOR Level",
+                         code="E-BAD-MATERIAL")
+    for name in _TEXTURE_FIELDS:
+        t = getattr(m, name)
+        if t != -1 and not (0 <= t < n_textures and t != world_texture):
+            raise InputError(f"{name} {t} names no image ({n_textures} textures)", subject=subject,
+                             fix="re-extract the scene", code="E-BAD-MATERIAL")
 
 
 def _shape(a: np.ndarray, shape: tuple, name: str) -> None:
@@ -303,7 +421,7 @@ def load(path: str | Path) -> Scene:
                          fix="write it with baker.scene.save", code="E-BAD-BUNDLE") from None
     return Scene(
         objects=tuple(_make(ObjectInfo, o) for o in meta["objects"]),
-        materials=tuple(_make(Material, m) for m in meta["materials"]),
+        materials=tuple(_make(Material, {"specular": 0.0, **m}) for m in meta["materials"]),
         lights=tuple(_make(Light, light) for light in meta["lights"]),
         world=_make(World, meta["world"]),
         cameras=tuple(_make(Camera, c) for c in meta["cameras"]),

@@ -33,6 +33,7 @@ reference for an unbounded bake uses it too."""
 DEFAULT_SAMPLES = {"path": 128, "radiosity": 64}
 FALLBACK_SAMPLES = 64  # a method without an entry in DEFAULT_SAMPLES
 PATH_SAMPLES_MAX = 1 << 20
+ENCODINGS = ("rgbm", "logluv")  # == baker.encode.ENCODERS (tests/test_encode.py)
 
 
 @dataclass(frozen=True)
@@ -52,9 +53,12 @@ class Setting:
     choices: tuple[str, ...] | Callable[[], tuple[str, ...]] | None = None  # a callable: read when asked
     scale: float = 1.0
     methods: tuple[str, ...] | None = None  # the methods it changes (None: every one)
+    option: str = ""              # the option's name where it is not the field's ("--pass")
 
     @property
     def flag(self) -> str:
+        if self.option:
+            return self.option
         dashed = self.name.replace("_", "-")
         return f"--no-{dashed}" if self.type is bool and self.default else f"--{dashed}"
 
@@ -97,7 +101,8 @@ SETTINGS: tuple[Setting, ...] = (
             "radiosity iterates to the infinite-bounce answer)", shown="unbounded", metavar="N"),
     Setting("seed", int, 0, "random seed; same seed, same bytes, whatever `--threads`", metavar="N"),
     Setting("texels_per_unit", float, None, "lightmap texels per metre",
-            shown="about 256×256 texels for the whole scene", metavar="F"),
+            shown="256×256 texels over the whole baked surface up to 2000 m², × √(area / 2000 m²) "
+                  "beyond (a 2 m box: ~50/m; a 120 m building: ~2.2/m)", metavar="F"),
     Setting("max_size", int, 2048, "largest atlas side in texels; more atlases beyond it",
             metavar="N"),
     Setting("padding", int, 2, "texels between charts in an atlas", metavar="N"),
@@ -154,6 +159,36 @@ SETTINGS: tuple[Setting, ...] = (
             "warnings). Negligible ones (below 1e-4 of the map's power, like the few in 7 of "
             "Blender's 8 bundled HDRIs) are set to 0 without it, also reported; a map with more "
             "is refused (`E-NEGATIVE-ENVMAP`) unless this is given"),
+    Setting("bake_pass", str, "light",
+            "what the atlases hold: `light` (the lighting, by `--method`) or `ao` (ambient "
+            "occlusion, like Cycles' AO bake: the cosine-weighted fraction of the hemisphere "
+            "open within `--ao-distance`; same atlases and outputs)", choices=("light", "ao"),
+            option="--pass"),
+    Setting("ao_distance", float, 10.0,
+            "`--pass ao`: the distance in metres beyond which geometry does not occlude "
+            "(Cycles: World > Ambient Occlusion > Distance)", metavar="D"),
+    Setting("seams", bool, True,
+            "leave seams as baked (by default texels along UV seams, within and across objects, "
+            "are adjusted so bilinear lookups agree on both sides; see docs/outputs.md)"),
+    Setting("view_transform", str, None,
+            "view transform of the PNG previews, through Blender's OCIO config (`Standard`, "
+            "`AgX`, `Filmic`, `Khronos PBR Neutral`, `Filmic Log`, `Raw`; with Blender installed also `False Color`)",
+            shown="the scene's (OBJ: `AgX`)", metavar="VIEW"),
+    Setting("look", str, None, "look of the previews, by its config name (e.g. `AgX - Punchy`, "
+            "`High Contrast`; `None` for none)", shown="the scene's (OBJ: None)", metavar="LOOK"),
+    Setting("exposure", float, None, "exposure of the previews in stops, as Blender's",
+            shown="the scene's (OBJ: 0)", metavar="F"),
+    Setting("gamma", float, None, "gamma of the previews, as Blender's", shown="the scene's (OBJ: 1)",
+            metavar="F"),
+    Setting("exr_half", bool, False,
+            "write the lightmap EXRs as half floats (16 bits per channel, BC6H-ready; relative "
+            "error at most 2^-11 from 6e-5 to 65504) instead of float32"),
+    Setting("exr_compression", str, "zip", "EXR compression of every written EXR",
+            choices=("none", "rle", "zips", "zip", "piz", "pxr24", "b44", "b44a", "dwaa", "dwab")),
+    Setting("encodings", str, "",
+            "extra 8-bit encodings of every lightmap, comma-separated: `rgbm` "
+            "(`lightmap_00_rgbm.png`), `logluv` (`lightmap_00_logluv.png`); decoders and errors "
+            "in docs/outputs.md", shown="none", metavar="LIST"),
     Setting("allow_external_files", bool, False,
             "let a `.blend` read images from outside its own folder (refused by default: a "
             "`.blend` is untrusted input; packed images and Blender's bundled data files always "
@@ -185,6 +220,16 @@ class BakeSettings:
         """The path length the integrators run to: the user's cap, else MAX_BOUNCES (where
         Russian roulette has ended every path)."""
         return MAX_BOUNCES if self.bounces is None else int(self.bounces)
+
+    @property
+    def encoding_list(self) -> tuple[str, ...]:
+        """The extra 8-bit encodings asked for (`encodings`, split at commas)."""
+        return tuple(e.strip().lower() for e in (self.encodings or "").split(",") if e.strip())
+
+    @property
+    def integrator(self) -> str:
+        """The registered integrator the bake runs: ``ao`` for ``--pass ao``, else ``method``."""
+        return "ao" if self.bake_pass == "ao" else self.method
 
     def resolved(self) -> "BakeSettings":
         """These settings with the method's default filled in where ``samples`` is None."""
@@ -229,6 +274,23 @@ class BakeSettings:
         if not 0 <= int(self.guide_depth) <= 16:
             bad("guide_depth", f"must be between 0 and 16, got {self.guide_depth}",
                 "use e.g. --guide-depth 1 (0 turns guiding off)", "E-SETTINGS")
+        if not (math.isfinite(self.ao_distance) and self.ao_distance > 0):
+            bad("ao_distance", f"must be a positive number, got {self.ao_distance}",
+                "use e.g. --ao-distance 1", "E-SETTINGS")
+        if self.gamma is not None and not (math.isfinite(self.gamma) and self.gamma > 0):
+            bad("gamma", f"must be a positive number, got {self.gamma}", "use e.g. --gamma 1",
+                "E-SETTINGS")
+        if self.exposure is not None and not math.isfinite(self.exposure):
+            bad("exposure", f"must be a finite number, got {self.exposure}", "use e.g. --exposure 0",
+                "E-SETTINGS")
+        unknown = set(self.encoding_list) - set(ENCODINGS)
+        if unknown:
+            bad("encodings", f"unknown encoding(s) {sorted(unknown)}",
+                f"use a comma-separated list of {', '.join(ENCODINGS)}", "E-SETTINGS")
+        for name in ("bake_pass", "exr_compression"):
+            if getattr(self, name) not in FIELDS[name].allowed():
+                bad(name, f"unknown value {getattr(self, name)!r}",
+                    f"use one of {', '.join(FIELDS[name].allowed())}", "E-SETTINGS")
         strategies = FIELDS["light_selection"].allowed()
         if self.light_selection not in strategies:
             bad("light_selection", f"unknown light selection {self.light_selection!r}",
@@ -236,7 +298,7 @@ class BakeSettings:
         if self.method not in integrators.names():
             bad("method", f"unknown method {self.method!r}",
                 f"use {' or '.join(integrators.names())}", "E-METHOD")
-        integrators.get(self.method).check(self)
+        integrators.get(self.integrator).check(self)
         return self
 
 

@@ -13,6 +13,7 @@ import numpy as np
 from numba import njit
 
 from .jit import HELPER, f64, i64
+from .materials import ALPHA, material_table
 from .scene import Scene
 
 
@@ -88,11 +89,16 @@ class SurfaceTable(NamedTuple):
     tex_off: np.ndarray  # (K,) where each texture starts in tex_data
     tex_h: np.ndarray  # (K,) heights
     tex_w: np.ndarray  # (K,) widths
+    mat_par: np.ndarray  # (M, materials.NPAR) the Principled parameters (`materials.MaterialTable`)
+    mat_alpha_tex: np.ndarray  # (M,) alpha texture index, or -1
+    mat_lambert: np.ndarray  # (M,) bool: a plain opaque Lambertian (the kernels' fast path)
+    has_alpha: bool  # some material lets light through by its alpha
 
 
 def surface_table(scene: Scene, geo_normals: np.ndarray) -> SurfaceTable:
     """The `SurfaceTable` of ``scene``; geo_normals (T,3): its unit geometric normals."""
     texs = scene.textures
+    mt = material_table(scene.materials)
     off = np.cumsum([0] + [t.size for t in texs])[:-1] if texs else np.zeros(0)
     data = np.concatenate([np.asarray(t, np.float64).ravel() for t in texs]) if texs else np.zeros(1)
     return SurfaceTable(
@@ -101,7 +107,9 @@ def surface_table(scene: Scene, geo_normals: np.ndarray) -> SurfaceTable:
         mat_base=f64([m.base_color for m in scene.materials], (-1, 3)),
         mat_tex=i64([m.base_color_texture for m in scene.materials]),
         tex_data=f64(data), tex_off=i64(off), tex_h=i64([t.shape[0] for t in texs]),
-        tex_w=i64([t.shape[1] for t in texs]))
+        tex_w=i64([t.shape[1] for t in texs]), mat_par=mt.par, mat_alpha_tex=mt.alpha_tex,
+        mat_lambert=mt.lambert, has_alpha=bool(any(m.alpha < 1 or getattr(m, "alpha_texture", -1) >= 0
+                                                   for m in scene.materials)))
 
 
 @njit(**HELPER)
@@ -164,3 +172,19 @@ def albedo_at(st, h, b1, b2, alb, tmp):
         bilinear_flat(st.tex_data, st.tex_off[tx], st.tex_h[tx], st.tex_w[tx], uu, vv, tmp)
         for c in range(3):
             alb[c] *= tmp[c]
+
+
+@njit(**HELPER)
+def alpha_at(st, h, b1, b2, tmp):
+    """The coverage (alpha, 0..1) of triangle h's material at the point (b1, b2); tmp: (3,) work."""
+    mat = st.tri_mat[h]
+    a = st.mat_par[mat, ALPHA]
+    tx = st.mat_alpha_tex[mat]
+    if tx >= 0:
+        b0 = 1.0 - b1 - b2
+        uv = st.corner_uv
+        uu = b0 * uv[h, 0, 0] + b1 * uv[h, 1, 0] + b2 * uv[h, 2, 0]
+        vv = b0 * uv[h, 0, 1] + b1 * uv[h, 1, 1] + b2 * uv[h, 2, 1]
+        bilinear_flat(st.tex_data, st.tex_off[tx], st.tex_h[tx], st.tex_w[tx], uu, vv, tmp)
+        a *= tmp[0]
+    return min(max(a, 0.0), 1.0)

@@ -4,11 +4,17 @@
                             [--samples N] [--quick] [--ref-samples N] [--no-cycles] [--json FILE]
     python scripts/bench.py --checks [--no-cycles] [--json FILE]
     python scripts/bench.py --table-from FILE.json [--markdown OUT.md]
+    python scripts/bench.py --scaling [--texels N,N,..] [--triangles N,N,..] [--samples N] [--json FILE]
 
 ``--markdown OUT.md`` also writes the run's rows as the markdown table of docs/benchmarks.md
 (scene, method, baker s, rel. RMSE, Cycles s to that error, speedup, ray rate / raw embreex);
 ``--table-from FILE.json`` renders that table from the ``--json`` output of an earlier run
 (to stdout, or to ``--markdown``) without baking anything, so the docs' table is generated.
+
+``--scaling`` measures wall time, peak RSS and ray rates against texel count (64^2 to
+4 x 2048^2, at 10k triangles) and triangle count (1k to 1M, at 256^2 texels) on
+scripts/make_big_scene.py's building, each point a cold bake in its own process, and how far
+each sweep's times fall from a line in texels / in log(triangles) (`scaling_main`).
 
 ``--checks`` measures, instead, the timings that once were asserted in the unit tests (a
 wall-clock limit in a test fails on a loaded machine and passes on a fast one whatever the code
@@ -686,7 +692,130 @@ def write_json(path: Path | None, data: dict) -> None:
         path.write_text(json.dumps(data, indent=1, default=float))
 
 
+# ----------------------------------------------------------------------------- --scaling
+
+SCALING_TEXELS = (64 ** 2, 128 ** 2, 256 ** 2, 512 ** 2, 1024 ** 2, 2048 ** 2, 2 * 2048 ** 2, 4 * 2048 ** 2)
+SCALING_TRIANGLES = (1_000, 3_000, 10_000, 30_000, 100_000, 300_000, 1_000_000)
+
+
+def scaling_scene(triangles: int, seed: int = 0):
+    """The --scaling scene: scripts/make_big_scene.py's building (one object, 80 materials,
+    a sun and a sky) of about ``triangles`` triangles; below 25k triangles (one 120 m storey)
+    the building is shorter than 120 m, so every count is one storey or more."""
+    sys.path.insert(0, str(REPO / "scripts"))
+    import make_big_scene as mbs
+    from baker.scene import from_objects
+
+    extent = float(min(120.0, max(6.0, 120.0 * triangles / 25_000)))
+    p, t, m = mbs.building(triangles, 80, seed, extent=extent)
+    lights, world = mbs._sun_and_sky(extent * 1.5)
+    return from_objects([{"name": "Building", "positions": p, "triangles": t, "material": m}],
+                        mbs._materials(80, seed), lights=lights, world=world, source="bench:scaling")
+
+
+def scaling_point(spec: dict) -> dict:
+    """One --scaling measurement, in this (fresh) process: bake the scaling scene of
+    spec["triangles"] at the density giving spec["texels"] texels of surface, spec["samples"]
+    spp, a cold chart cache; returns wall time, stage seconds, rays, ray rates and peak RSS."""
+    import resource
+
+    import baker
+    from baker.scene import triangle_areas
+
+    sc = scaling_scene(int(spec["triangles"]))
+    area = float(triangle_areas(sc.triangle_positions()).sum())
+    tpu = float(np.sqrt(spec["texels"] / area))
+    with tempfile.TemporaryDirectory() as tmp:
+        os.environ["BAKER_CACHE_DIR"] = tmp
+        t0 = time.perf_counter()
+        res = baker.bake(sc, write=False, samples=int(spec["samples"]), texels_per_unit=tpu,
+                         denoise=bool(spec.get("denoise", False)))
+        wall = time.perf_counter() - t0
+    st = res.manifest["stats"]
+    stage = st.get("stage_seconds", {})
+    rays = int(st.get("rays", 0))
+    return {"triangles": sc.num_triangles, "texels_asked": int(spec["texels"]), "texels": int(st.get("texels", 0)),
+            "atlases": [list(x) for x in res.atlas.sizes], "texels_per_unit": tpu, "samples": int(spec["samples"]),
+            "wall_s": wall, "stage_seconds": stage, "rays": rays,
+            "rays_per_s": rays / wall if wall > 0 else None,
+            "trace_rays_per_s": rays / stage["bake"] if stage.get("bake") else None,
+            "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0}
+
+
+def _fit_deviation(x, y, log_x: bool) -> float | None:
+    """Largest |y - fit| / fit (%) of the least-squares line y = a + b x (or a + b ln x)."""
+    if len(x) < 3:
+        return None
+    X = np.log(np.asarray(x, float)) if log_x else np.asarray(x, float)
+    A = np.c_[np.ones(len(X)), X]
+    coef, *_ = np.linalg.lstsq(A, np.asarray(y, float), rcond=None)
+    fit = A @ coef
+    return float(np.max(np.abs(np.asarray(y) - fit) / np.abs(fit)) * 100)
+
+
+def scaling_main(argv) -> int:
+    """``bench.py --scaling``: wall time, peak RSS and ray rates against texel count (at a
+    fixed triangle count) and against triangle count (at a fixed texel count), each point
+    baked in its own process (so peak RSS is that bake's), with the largest deviation from a
+    line in texels and from a line in log(triangles) (the issue's target: within 20 %)."""
+    import subprocess
+
+    ap = argparse.ArgumentParser(prog="bench.py --scaling", description=scaling_main.__doc__.split("\n")[0])
+    ap.add_argument("--scaling", action="store_true")
+    ap.add_argument("--texels", default=",".join(str(t) for t in SCALING_TEXELS),
+                    help="texel counts of the texel sweep (default 64^2 ... 4 x 2048^2)")
+    ap.add_argument("--triangles", default=",".join(str(t) for t in SCALING_TRIANGLES),
+                    help="triangle counts of the triangle sweep (default 1k ... 1M)")
+    ap.add_argument("--at-triangles", type=int, default=10_000, help="the texel sweep's triangles")
+    ap.add_argument("--at-texels", type=int, default=256 ** 2, help="the triangle sweep's texels")
+    ap.add_argument("--samples", type=int, default=16, help="spp of every point (16)")
+    ap.add_argument("--json", type=Path, default=None)
+    a = ap.parse_args(argv)
+    pts = [("texels", {"triangles": a.at_triangles, "texels": int(t), "samples": a.samples})
+           for t in a.texels.split(",") if t.strip()]
+    pts += [("triangles", {"triangles": int(t), "texels": a.at_texels, "samples": a.samples})
+            for t in a.triangles.split(",") if t.strip()]
+    rows = []
+    for sweep, spec in pts:
+        log(f"--scaling {sweep}: {spec}")
+        r = subprocess.run([sys.executable, __file__, "--scaling-point", json.dumps(spec)],
+                           capture_output=True, text=True)
+        if r.returncode != 0:
+            log(f"failed: {r.stderr.strip().splitlines()[-1] if r.stderr.strip() else r.returncode}")
+            rows.append({"sweep": sweep, **spec, "error": r.stderr[-2000:]})
+            continue
+        rows.append({"sweep": sweep, **json.loads(r.stdout.strip().splitlines()[-1])})
+    print(f"{'sweep':9} {'triangles':>9} {'texels':>9} {'atlases':>18} {'wall s':>7} {'charts s':>8} "
+          f"{'bake s':>7} {'Mrays/s':>7} {'trace':>7} {'RSS MB':>7}")
+    for r in rows:
+        if "error" in r:
+            print(f"{r['sweep']:9} {r['triangles']:>9} {r['texels']:>9}  failed")
+            continue
+        ss = r["stage_seconds"]
+        print(f"{r['sweep']:9} {r['triangles']:>9} {r['texels']:>9} "
+              f"{'+'.join(f'{w}x{h}' for w, h in r['atlases']):>18} {r['wall_s']:7.2f} "
+              f"{ss.get('charts', 0):8.2f} {ss.get('bake', 0):7.2f} {(r['rays_per_s'] or 0) / 1e6:7.2f} "
+              f"{(r['trace_rays_per_s'] or 0) / 1e6:7.2f} {r['peak_rss_mb']:7.0f}")
+    ok = [r for r in rows if "error" not in r]
+    fits = {}
+    tx = [r for r in ok if r["sweep"] == "texels"]
+    tr = [r for r in ok if r["sweep"] == "triangles"]
+    fits["texels_linear_max_dev_pct"] = _fit_deviation([r["texels"] for r in tx], [r["wall_s"] for r in tx], False)
+    fits["triangles_log_max_dev_pct"] = _fit_deviation([r["triangles"] for r in tr], [r["wall_s"] for r in tr], True)
+    print(f"wall time vs texels: largest deviation from a line {fits['texels_linear_max_dev_pct']}; "
+          f"vs triangles: from a line in log(triangles) {fits['triangles_log_max_dev_pct']} (%, target <= 20)")
+    print(f"on {os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.1f}")
+    write_json(a.json, {"scaling": rows, "fits": fits, "cpus": os.cpu_count()})
+    return 0
+
+
 def main(argv=None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    if "--scaling-point" in argv:  # one --scaling bake, in its own process
+        print(json.dumps(scaling_point(json.loads(argv[argv.index("--scaling-point") + 1]))))
+        return 0
+    if "--scaling" in argv:
+        return scaling_main(argv)
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scenes", default=",".join(SCENES),
                     help=f"comma-separated, of {', '.join(ALL_SCENES)} (default: {', '.join(SCENES)})")

@@ -26,7 +26,8 @@ def check(name: str, blend: Path, out: Path, spp: int, resolution: int, **settin
     views with converged Cycles' (cached as out/name_ref_SPP_RES.npz: the reference depends on
     the scene only), and so Cycles' own render given the bake's time (denoised)."""
     import baker
-    from baker.blender.render import display, render_cameras, view_settings
+    from baker.blender.render import render_cameras, view_settings
+    from baker.tonemap import display
     from baker.validate import camera_metrics
     from baker.settings import MAX_BOUNCES
 

@@ -568,6 +568,332 @@ INTERIORS = {
 }
 
 
+# ----------------------------------------------------------------------------- materials, instances
+# Scenes for issue 15: real materials (glass, gloss, metal, alpha cut-outs, node trees only
+# Cycles can read) and instances (linked duplicates, a collection instance, a geometry-nodes
+# scatter, a mirror). Small, so that tests build them in a temporary folder in seconds.
+
+def principled(bpy, name: str, **inputs):
+    """A Principled BSDF material; ``inputs`` by Blender 4.5 input name with spaces as
+    underscores (``Base_Color=(r, g, b)``: alpha 1 is added to colours)."""
+    mat = bpy.data.materials.new(name)
+    mat.use_nodes = True
+    bsdf = mat.node_tree.nodes["Principled BSDF"]
+    for k, v in inputs.items():
+        sock = bsdf.inputs[k.replace("_", " ")]
+        sock.default_value = (*v, 1.0) if sock.type == "RGBA" else v
+    return mat
+
+
+GLASS_ROOM = {"size": 2.0, "window": (-0.5, 0.5, 0.6, 1.4), "pane": 0.01, "sky": 4.0}
+
+
+def make_glass_room(out: Path) -> Path:
+    """A closed 2 x 2 x 2 m room (inward faces, floor at z = 0) whose only opening, a 1 x 0.8 m
+    window in the south wall (y = -1), is glazed with a 1 cm glass pane (Principled,
+    Transmission 1, IOR 1.5, roughness 0); a glossy floor (roughness 0.2), a metal sphere
+    (metallic 1, roughness 0.3) and a white sky (strength ``sky``) outside. The floor carries a
+    ``LightmapUV`` layer (its x, y mapped to [0, 1]) so Cycles can bake it directly."""
+    import bpy
+
+    _empty_scene(bpy)
+    h, (x0, x1, z0, z1), t = GLASS_ROOM["size"] / 2, GLASS_ROOM["window"], GLASS_ROOM["pane"]
+    wall = principled(bpy, "wall", Base_Color=(0.7, 0.7, 0.7), Roughness=1.0, Specular_IOR_Level=0.0)
+    floor_m = principled(bpy, "glossy_floor", Base_Color=(0.5, 0.4, 0.3), Roughness=0.2)
+    metal = principled(bpy, "metal", Base_Color=(0.9, 0.6, 0.3), Metallic=1.0, Roughness=0.3)
+    glass = principled(bpy, "glass", Base_Color=(1.0, 1.0, 1.0), Transmission_Weight=1.0,
+                       Roughness=0.0, IOR=1.5)
+    floor = _quads(bpy, "floor", [_rect("z", 0.0, -h, h, -h, h, 1)], floor_m)
+    lm = floor.data.uv_layers.new(name="LightmapUV")
+    for loop in floor.data.loops:
+        x, y, _ = floor.data.vertices[loop.vertex_index].co
+        lm.data[loop.index].uv = ((x + h) / (2 * h), (y + h) / (2 * h))
+    _quads(bpy, "ceiling", [_rect("z", 2 * h, -h, h, -h, h, -1)], wall)
+    _quads(bpy, "walls", [_rect("x", -h, -h, h, 0, 2 * h, 1), _rect("x", h, -h, h, 0, 2 * h, -1),
+                          _rect("y", h, -h, h, 0, 2 * h, -1),
+                          # the south wall around the window
+                          _rect("y", -h, -h, x0, 0, 2 * h, 1), _rect("y", -h, x1, h, 0, 2 * h, 1),
+                          _rect("y", -h, x0, x1, 0, z0, 1), _rect("y", -h, x0, x1, z1, 2 * h, 1)], wall)
+    _box(bpy, "pane", (x0, -h - t / 2, z0), (x1, -h + t / 2, z1), glass)
+    bpy.ops.mesh.primitive_uv_sphere_add(segments=24, ring_count=12, radius=0.3, location=(0.4, 0.3, 0.3))
+    ball = bpy.context.active_object
+    ball.name = "metal_sphere"
+    ball.data.materials.append(metal)
+    bpy.ops.object.shade_smooth()
+    _colour_world(bpy, "sky", (1.0, 1.0, 1.0), GLASS_ROOM["sky"])
+    _camera(bpy, (0.0, 0.9, 1.5), (0.0, -0.6, 0.5), fov_deg=80.0, res=(64, 48))
+    return _save(bpy, out)
+
+
+def _packed_image(bpy, name: str, rgba):
+    """A float image packed into the .blend from an (H, W, 4) array (row 0 = bottom, as
+    Blender stores pixels)."""
+    import numpy as np
+
+    a = np.asarray(rgba, np.float32)
+    img = bpy.data.images.new(name, a.shape[1], a.shape[0], alpha=True, float_buffer=True)
+    img.colorspace_settings.name = "Non-Color"
+    img.pixels.foreach_set(a.reshape(-1))
+    img.pack()
+    return img
+
+
+CUTOUT = {"stripes": 4, "size": 8}
+
+
+def cutout_alpha():
+    """(size, size) float32 alpha of the fence image, row 0 = top: vertical bars, the left
+    half of each of ``stripes`` periods opaque."""
+    import numpy as np
+
+    n, k = CUTOUT["size"], CUTOUT["stripes"]
+    col = ((np.arange(n) * k // n) * 0 + (np.arange(n) % (n // k) < n // (2 * k))).astype(np.float32)
+    return np.repeat(col[None, :], n, axis=0)
+
+
+def make_cutout_fence(out: Path) -> Path:
+    """A ground plane under a sun, a 'fence' plane standing on it whose Principled Alpha is an
+    image's alpha (bars, `cutout_alpha`), and 'leaves', a plane whose Mix Shader mixes a
+    Transparent BSDF (factor 0) with a green Principled (factor 1) by the same image's alpha."""
+    import bpy
+    import numpy as np
+
+    _empty_scene(bpy)
+    a = cutout_alpha()
+    rgba = np.zeros(a.shape + (4,), np.float32)
+    rgba[..., 0], rgba[..., 1], rgba[..., 2], rgba[..., 3] = 0.6, 0.5, 0.3, a
+    img = _packed_image(bpy, "bars", rgba[::-1])
+    ground = principled(bpy, "ground", Base_Color=(0.5, 0.5, 0.5), Roughness=1.0, Specular_IOR_Level=0.0)
+    _quads(bpy, "ground", [_rect("z", 0.0, -2, 2, -2, 2, 1)], ground)
+    fence_m = principled(bpy, "fence", Roughness=1.0, Specular_IOR_Level=0.0)
+    nt = fence_m.node_tree
+    tex = nt.nodes.new("ShaderNodeTexImage")
+    tex.image = img
+    tex.interpolation = "Closest"
+    bsdf = nt.nodes["Principled BSDF"]
+    nt.links.new(tex.outputs["Color"], bsdf.inputs["Base Color"])
+    nt.links.new(tex.outputs["Alpha"], bsdf.inputs["Alpha"])
+    fence = _quads(bpy, "fence", [_rect("y", 0.0, -1, 1, 0, 2, -1)], fence_m)
+    fence.data.uv_layers.new(name="UVMap")
+    leaves_m = bpy.data.materials.new("leaves")
+    leaves_m.use_nodes = True
+    nt = leaves_m.node_tree
+    bsdf = nt.nodes["Principled BSDF"]
+    bsdf.inputs["Base Color"].default_value = (0.1, 0.5, 0.1, 1.0)
+    tr = nt.nodes.new("ShaderNodeBsdfTransparent")
+    mix = nt.nodes.new("ShaderNodeMixShader")
+    tex = nt.nodes.new("ShaderNodeTexImage")
+    tex.image = img
+    tex.interpolation = "Closest"
+    nt.links.new(tex.outputs["Alpha"], mix.inputs[0])
+    nt.links.new(tr.outputs[0], mix.inputs[1])
+    nt.links.new(bsdf.outputs[0], mix.inputs[2])
+    nt.links.new(mix.outputs[0], nt.nodes["Material Output"].inputs["Surface"])
+    leaves = _quads(bpy, "leaves", [_rect("x", 1.5, -1, 1, 0, 2, -1)], leaves_m)
+    leaves.data.uv_layers.new(name="UVMap")
+    for ob in (fence, leaves):  # the UV square over the quad: corner k -> (u, v) of corner k
+        for loop, uv in zip(ob.data.loops, ((0, 0), (1, 0), (1, 1), (0, 1))):
+            ob.data.uv_layers["UVMap"].data[loop.index].uv = uv
+    sun = bpy.data.lights.new("sun", "SUN")
+    sun.energy = 3.0
+    sun_ob = bpy.data.objects.new("sun", sun)
+    _aim(sun_ob, (0.3, 0.5, -1.0))
+    bpy.context.scene.collection.objects.link(sun_ob)
+    _colour_world(bpy, "black", (0.0, 0.0, 0.0), 0.0)
+    return _save(bpy, out)
+
+
+PROCEDURAL = {"checker_scale": 4.0, "colors": ((0.8, 0.1, 0.1), (0.1, 0.1, 0.8)),
+              "tint": (0.5, 0.8, 0.25), "tint_factor": 0.5,
+              "vertex_colors": ((1, 0, 0), (0, 1, 0), (0, 0, 1), (1, 1, 1))}
+
+
+def make_procedural(out: Path) -> Path:
+    """Materials only Cycles can read, each on a unit quad with a UV map over [0, 1]^2:
+    'checker' (Base Color from a Checker Texture through the UV map, Roughness from a Noise
+    Texture), 'tinted' (Base Color = a constant colour through a Math-style Mix node,
+    Multiply by ``tint_factor``), 'painted' (Base Color from a Color Attribute of the four
+    ``vertex_colors``) and 'glow' (Emission Strength from a Value node, 2)."""
+    import bpy
+
+    _empty_scene(bpy)
+    P = PROCEDURAL
+
+    def quad(name, x, mat):
+        ob = _quads(bpy, name, [_rect("z", 0.0, x, x + 1, 0, 1, 1)], mat)
+        uv = ob.data.uv_layers.new(name="UVMap")
+        for loop in ob.data.loops:
+            co = ob.data.vertices[loop.vertex_index].co
+            uv.data[loop.index].uv = (co.x - x, co.y)
+        return ob
+
+    m = principled(bpy, "checker", Specular_IOR_Level=0.5)
+    nt = m.node_tree
+    bsdf = nt.nodes["Principled BSDF"]
+    ch = nt.nodes.new("ShaderNodeTexChecker")
+    ch.inputs["Scale"].default_value = P["checker_scale"]
+    ch.inputs["Color1"].default_value = (*P["colors"][0], 1.0)
+    ch.inputs["Color2"].default_value = (*P["colors"][1], 1.0)
+    tc = nt.nodes.new("ShaderNodeTexCoord")
+    nt.links.new(tc.outputs["UV"], ch.inputs["Vector"])
+    nt.links.new(ch.outputs["Color"], bsdf.inputs["Base Color"])
+    noise = nt.nodes.new("ShaderNodeTexNoise")
+    nt.links.new(noise.outputs["Fac"], bsdf.inputs["Roughness"])
+    quad("checker", 0.0, m)
+
+    m = principled(bpy, "tinted", Roughness=1.0, Specular_IOR_Level=0.0)
+    nt = m.node_tree
+    mix = nt.nodes.new("ShaderNodeMix")
+    mix.data_type = "RGBA"
+    mix.blend_type = "MULTIPLY"
+    mix.inputs["Factor"].default_value = 1.0
+    mix.inputs["A"].default_value = (*P["tint"], 1.0)
+    mix.inputs["B"].default_value = (P["tint_factor"],) * 3 + (1.0,)
+    nt.links.new(mix.outputs["Result"], nt.nodes["Principled BSDF"].inputs["Base Color"])
+    quad("tinted", 2.0, m)
+
+    m = principled(bpy, "painted", Roughness=1.0, Specular_IOR_Level=0.0)
+    nt = m.node_tree
+    ca = nt.nodes.new("ShaderNodeVertexColor")
+    ca.layer_name = "Col"
+    nt.links.new(ca.outputs["Color"], nt.nodes["Principled BSDF"].inputs["Base Color"])
+    ob = quad("painted", 4.0, m)
+    col = ob.data.color_attributes.new("Col", "FLOAT_COLOR", "CORNER")
+    for loop in ob.data.loops:
+        col.data[loop.index].color = (*P["vertex_colors"][loop.vertex_index], 1.0)
+
+    m = principled(bpy, "glow", Emission_Color=(1.0, 0.5, 0.25))
+    nt = m.node_tree
+    val = nt.nodes.new("ShaderNodeValue")
+    val.outputs[0].default_value = 2.0
+    nt.links.new(val.outputs[0], nt.nodes["Principled BSDF"].inputs["Emission Strength"])
+    quad("glow", 6.0, m)
+    _colour_world(bpy, "grey", (0.5, 0.5, 0.5), 1.0)
+    return _save(bpy, out)
+
+
+def make_instances(out: Path) -> Path:
+    """Instances and modifiers: 'crate' (a 1 m cube) and 'crate_dup' (a linked duplicate at
+    x = 3), 'crate_mirror' (the same mesh scaled (-1, 1, 1) at x = 6); a collection 'props'
+    excluded from the view layer holding 'cone' (8 sides) and 'hidden_prop' (render-hidden),
+    instanced by two empties 'props_a' (at y = 4) and 'props_b' (at y = 8, turned 90 degrees);
+    'ground', a 2 x 2 m grid of 3 x 3 quads (16 vertices) whose geometry-nodes modifier puts the
+    'crate' on each vertex at scale 0.1 and keeps the grid; 'beveled' (a cube with a render-only bevel),
+    'ngon' (one hexagon face and two loose edges), 'hidden' (hide_render), 'curve' (a bevelled
+    Bezier circle), 'excluded_thing' in an excluded collection, 'eye_hidden' and
+    'viewport_off' (hidden in the viewport only) and 'custom_normals' (a quad whose corners
+    all have the custom normal CUSTOM_NORMAL)."""
+    import bpy
+
+    sc = _empty_scene(bpy)
+    grey = principled(bpy, "grey", Roughness=1.0, Specular_IOR_Level=0.0)
+    crate = _box(bpy, "crate", (-0.5, -0.5, 0.0), (0.5, 0.5, 1.0), grey)
+    dup = crate.copy()
+    dup.name = "crate_dup"
+    dup.location = (3.0, 0.0, 0.5)
+    sc.collection.objects.link(dup)
+    mirror = crate.copy()
+    mirror.name = "crate_mirror"
+    mirror.location = (6.0, 0.0, 0.5)
+    mirror.scale = (-1.0, 1.0, 1.0)
+    sc.collection.objects.link(mirror)
+
+    props = bpy.data.collections.new("props")
+    sc.collection.children.link(props)
+    bpy.ops.mesh.primitive_cone_add(vertices=8, radius1=0.5, depth=1.0, location=(0, 0, 0.5))
+    cone = bpy.context.active_object
+    cone.name = "cone"
+    cone.data.materials.append(grey)
+    hp = _box(bpy, "hidden_prop", (1, 0, 0), (1.5, 0.5, 0.5), grey)
+    hp.hide_render = True
+    for ob in (cone, hp):
+        for c in list(ob.users_collection):
+            c.objects.unlink(ob)
+        props.objects.link(ob)
+    bpy.context.view_layer.layer_collection.children["props"].exclude = True
+    for name, y, rz in (("props_a", 4.0, 0.0), ("props_b", 8.0, math.pi / 2)):
+        e = bpy.data.objects.new(name, None)
+        e.instance_type = "COLLECTION"
+        e.instance_collection = props
+        e.location = (0.0, y, 0.0)
+        e.rotation_euler = (0.0, 0.0, rz)
+        sc.collection.objects.link(e)
+
+    bpy.ops.mesh.primitive_grid_add(x_subdivisions=3, y_subdivisions=3, size=2.0, location=(0, -4, 0))
+    ground = bpy.context.active_object
+    ground.name = "ground"
+    ground.data.materials.append(grey)
+    ng = bpy.data.node_groups.new("scatter", "GeometryNodeTree")
+    ng.interface.new_socket("Geometry", in_out="INPUT", socket_type="NodeSocketGeometry")
+    ng.interface.new_socket("Geometry", in_out="OUTPUT", socket_type="NodeSocketGeometry")
+    gi, go = ng.nodes.new("NodeGroupInput"), ng.nodes.new("NodeGroupOutput")
+    pts = ng.nodes.new("GeometryNodeMeshToPoints")
+    iop = ng.nodes.new("GeometryNodeInstanceOnPoints")
+    iop.inputs["Scale"].default_value = (0.1, 0.1, 0.1)
+    oi = ng.nodes.new("GeometryNodeObjectInfo")
+    oi.inputs["Object"].default_value = crate
+    join = ng.nodes.new("GeometryNodeJoinGeometry")
+    ng.links.new(gi.outputs[0], pts.inputs["Mesh"])
+    ng.links.new(pts.outputs["Points"], iop.inputs["Points"])
+    ng.links.new(oi.outputs["Geometry"], iop.inputs["Instance"])
+    ng.links.new(iop.outputs["Instances"], join.inputs[0])
+    ng.links.new(gi.outputs[0], join.inputs[0])
+    ng.links.new(join.outputs[0], go.inputs[0])
+    ground.modifiers.new("scatter", "NODES").node_group = ng
+
+    bev = _box(bpy, "beveled", (9.5, -0.5, 0.0), (10.5, 0.5, 1.0), grey)
+    md = bev.modifiers.new("bevel", "BEVEL")
+    md.segments = 2
+    md.show_viewport = False
+    import math as _m
+
+    hexagon = [(12 + _m.cos(k * _m.pi / 3), _m.sin(k * _m.pi / 3), 0.0) for k in range(6)]
+    me = bpy.data.meshes.new("ngon")
+    me.from_pydata(hexagon + [(12, 0, 1), (12, 0, 2), (13, 0, 2)], [(6, 7), (7, 8)], [tuple(range(6))])
+    me.materials.append(grey)
+    sc.collection.objects.link(bpy.data.objects.new("ngon", me))
+    hid = _box(bpy, "hidden", (0, -8, 0), (1, -7, 1), grey)
+    hid.hide_render = True
+    bpy.ops.curve.primitive_bezier_circle_add(radius=0.5, location=(0, -10, 1))
+    curve = bpy.context.active_object
+    curve.name = "curve"
+    curve.data.bevel_depth = 0.05
+    excl = bpy.data.collections.new("excluded")
+    sc.collection.children.link(excl)
+    ex = _box(bpy, "excluded_thing", (0, 12, 0), (1, 13, 1), grey)
+    for c in list(ex.users_collection):
+        c.objects.unlink(ex)
+    excl.objects.link(ex)
+    bpy.context.view_layer.layer_collection.children["excluded"].exclude = True
+    eye = _box(bpy, "eye_hidden", (3, -8, 0), (4, -7, 1), grey)
+    eye.hide_set(True)  # hidden in the viewport only: Cycles renders it
+    off = _box(bpy, "viewport_off", (6, -8, 0), (7, -7, 1), grey)
+    off.hide_viewport = True  # disabled in viewports only: Cycles renders it
+    me = bpy.data.meshes.new("custom_normals")
+    me.from_pydata([(15, 0, 0), (16, 0, 0), (16, 1, 0), (15, 1, 0)], [], [(0, 1, 2, 3)])
+    me.materials.append(grey)
+    me.normals_split_custom_set([CUSTOM_NORMAL] * 4)
+    sc.collection.objects.link(bpy.data.objects.new("custom_normals", me))
+    sun = bpy.data.lights.new("sun", "SUN")
+    sun_ob = bpy.data.objects.new("sun", sun)
+    sc.collection.objects.link(sun_ob)
+    return _save(bpy, out)
+
+
+CUSTOM_NORMAL = (0.6, 0.0, 0.8)  # every corner of 'custom_normals' (a flat quad facing +z)
+
+
+MATERIAL_SCENES = {
+    "glass_room": make_glass_room,
+    "cutout_fence": make_cutout_fence,
+    "procedural": make_procedural,
+}
+
+INSTANCE_SCENES = {
+    "instances": make_instances,
+}
+
+
 SCENES = {
     "cornell_box": make_cornell_box,
     "room_door_ajar": make_room_door_ajar,

@@ -12,6 +12,6 @@ REPO = Path(__file__).resolve().parents[1]
 
 def test_ruff_finds_nothing():
     r = subprocess.run([sys.executable, "-m", "ruff", "check", "--no-cache", "--output-format", "concise",
-                        "baker", "scripts", "tests"], cwd=REPO, capture_output=True, text=True, timeout=300)
+                        "baker", "scripts", "tests", "addon"], cwd=REPO, capture_output=True, text=True, timeout=300)
     assert "No module named ruff" not in r.stderr, "ruff is not installed: pip install -e '.[test]'"
     assert r.returncode == 0, f"ruff check found:\n{r.stdout}{r.stderr}"

@@ -69,7 +69,9 @@ f 5 6 7
     ("v 0 0 0\nv 1 0 0\nv 2 0 0\nf 1 2 3\n", "E-DEGENERATE-MESH"),
     ("v 0 0 0\n", "E-EMPTY-SCENE"),
     ("v 0 zero 0\n", "E-BAD-OBJ"),
-    ("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2\n", "E-BAD-OBJ"),
+    ("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2\n", "E-EMPTY-SCENE"),  # a loose edge only: nothing to bake
+    ("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\nf 1 7\n", "E-BAD-INDEX"),
+    ("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\nl 1 x\n", "E-BAD-OBJ"),
 ])
 def test_bad_obj(tmp_path, text, code):
     with pytest.raises(InputError) as e:
@@ -124,3 +126,32 @@ def test_bad_bundle(tmp_path):
     with pytest.raises(InputError) as e:
         load(p)
     assert e.value.code == "E-BAD-BUNDLE"
+
+
+def test_loose_edges_and_points_are_skipped_and_counted(tmp_path):
+    """Two-vertex faces, ``l`` polylines, ``p`` points and one-vertex faces (Blender's importer
+    keeps them as loose edges and vertices) are skipped, counted in the report and, the edges,
+    in the object's ``skipped_edges``; the faces around them load as before."""
+    p = write(tmp_path, """
+v 0 0 0
+v 1 0 0
+v 1 1 0
+v 0 1 0
+o A
+f 1 2 3
+f 1 2
+f -1 -2
+l 1 2 3 4
+p 1 2
+f 4
+o B
+f 1 3 4
+l 2 4
+""")
+    rep = {}
+    s = load_obj(p, report=rep)
+    assert s.num_triangles == 2 and [o.name for o in s.objects] == ["A", "B"]
+    assert rep == {"two_vertex_faces": 2, "lines": 4, "points": 3}
+    assert [o.skipped_edges for o in s.objects] == [5, 1]
+    plain = load_obj(write(tmp_path, "v 0 0 0\nv 1 0 0\nv 1 1 0\nf 1 2 3\n", "plain.obj"), report=rep)
+    assert rep == {"two_vertex_faces": 0, "lines": 0, "points": 0} and plain.objects[0].skipped_edges == 0

@@ -2,8 +2,14 @@
 
 The texel convention is the README's ("How to read a lightmap"): outgoing radiance = albedo x texel for a Lambertian
 surface, which is exactly what Cycles' Diffuse bake gives with the Color contribution off.
-Every material is reduced to a Diffuse BSDF of its base colour (image texture kept) plus its
-emission, so the reference sees the same scene as baker's integrators.
+Materials stay as they are (``materials="real"``, the default): light reaches a texel through
+glass, off metal and past alpha cut-outs as Cycles computes it, and the texel stores what
+falls on its diffuse lobe (Cycles divides the lobe's light by its colour). Where a surface has
+no diffuse lobe (diffuse weight base x (1 - metallic) x (1 - transmission) x alpha of 0: a
+metal, a glass pane, the clear part of a cut-out) Cycles has nothing to divide and bakes 0;
+the validator does not compare those texels (`baker.validate.bake.diffuse_texels`).
+``materials="diffuse"`` reduces every material to a Diffuse BSDF of its base colour (image
+texture kept) plus its emission, the reference of bakes made before baker read materials.
 
 Importing this module does not import bpy.
 """
@@ -29,7 +35,7 @@ def bake_diffuse(blend_path: str | Path, atlas_sizes: list[tuple[int, int]], *,
                  atlas_of_object: Mapping[str, int] | None = None, direct: bool = True,
                  indirect: bool = True, samples: int = 256, seed: int = 0,
                  uv_layer: str = LIGHTMAP_UV, threads: int | None = None,
-                 max_bounces: int | None = None) -> list[np.ndarray]:
+                 max_bounces: int | None = None, materials: str = "real") -> list[np.ndarray]:
     """Bake Cycles' Diffuse pass of a lightmapped .blend; one (H, W, 3) float32 image per atlas
     (linear, row 0 = top, texel = irradiance / pi, the README's convention).
 
@@ -40,13 +46,18 @@ def bake_diffuse(blend_path: str | Path, atlas_sizes: list[tuple[int, int]], *,
     direct/indirect: Cycles' pass_filter contributions (at least one)
     samples, seed:   Cycles samples per texel (adaptive sampling off) and seed
     threads:         CPU threads (None: all cores)
-    max_bounces:     if given, Cycles' total and diffuse bounce limits (else the file's)
+    max_bounces:     if given, Cycles' total and diffuse bounce limits (else the file's; the
+                     glossy, transmission and transparent limits follow the total)
+    materials:       "real" (the file's materials) or "diffuse" (reduced, see the module)
 
     The input file is not modified. Raises BlenderError if Cycles refuses the bake.
     """
     if not (direct or indirect):
         raise SettingsError("bake needs direct or indirect light (or both)", subject="bake",
                             code="E-BAKE-PASS")
+    if materials not in ("real", "diffuse"):
+        raise SettingsError(f"materials must be 'real' or 'diffuse', got {materials!r}", subject="bake",
+                            code="E-BAKE-MATERIALS")
     if samples < 1:
         raise SettingsError(f"samples must be >= 1, got {samples}", subject="bake",
                             code="E-BAKE-SAMPLES")
@@ -81,26 +92,23 @@ def bake_diffuse(blend_path: str | Path, atlas_sizes: list[tuple[int, int]], *,
         if len(ob.material_slots) == 0 and hasattr(ob.data, "materials"):
             ob.data.materials.append(None)
         for slot in ob.material_slots:
-            if atlas is None:
+            if materials == "real":
+                if atlas is None:
+                    continue  # left as it is (no material: Cycles' default grey diffuse)
+                m = real_material_copy(bpy, slot.material)
+            elif atlas is None:
                 key = slot.material.name if slot.material is not None else None
                 if key not in reduced:
                     reduced[key] = _reduced_material(bpy, slot.material)
                 slot.material = reduced[key]
-            else:  # a private copy per baked object: its own target image node
+                continue
+            else:
                 m = _reduced_material(bpy, slot.material)
-                _add_target(m, images[atlas])
-                slot.material = m
+            _add_target(m, images[atlas])  # a private copy per baked object: its own target node
+            slot.material = m
 
     _configure_cycles(sc, samples, seed, threads, max_bounces)
-    for ob in view_layer.objects:
-        ob.select_set(False)
-    baked = [bpy.data.objects[n] for n in sorted(targets)]
-    for ob in baked:
-        ob.hide_viewport = False
-        ob.hide_select = False
-        ob.hide_set(False)
-        ob.select_set(True)
-    view_layer.objects.active = baked[0]
+    select_for_bake(bpy, view_layer, targets)
     passes = ({"DIRECT"} if direct else set()) | ({"INDIRECT"} if indirect else set())
     try:
         with quiet_stdout():
@@ -142,6 +150,21 @@ def _bake_targets(bpy, visible, atlas_of_object, uv_layer, n_atlases) -> dict[st
             raise InputError(f"atlas index {a} but only {n_atlases} atlas sizes given",
                              subject=f'object "{name}"', code="E-BAD-ATLAS")
     return out
+
+
+def real_material_copy(bpy, mat):
+    """A copy of ``mat`` to hold a bake target node; for no material, a node material of
+    Cycles' default surface (a grey 0.8 Diffuse BSDF)."""
+    if mat is not None and mat.use_nodes and mat.node_tree is not None:
+        return mat.copy()
+    base = DEFAULT_MATERIAL.base_color if mat is None else _rgb(mat.diffuse_color)
+    name = f"{DEFAULT_MATERIAL.name if mat is None else mat.name}.baker_default"
+    m, nt, out = new_node_material(bpy, name)
+    diffuse = nt.nodes.new("ShaderNodeBsdfDiffuse")
+    diffuse.inputs["Color"].default_value = (*base, 1.0)
+    diffuse.inputs["Roughness"].default_value = 0.0
+    nt.links.new(diffuse.outputs["BSDF"], out.inputs["Surface"])
+    return m
 
 
 def material_parts(mat):
@@ -227,6 +250,20 @@ def copy_texture_node(nt, img_node):
     return tex
 
 
+def select_for_bake(bpy, view_layer, names) -> None:
+    """Select exactly the objects ``names`` (shown, selectable; the first by name active), as
+    Cycles' bake operator bakes the selection."""
+    for ob in view_layer.objects:
+        ob.select_set(False)
+    baked = [bpy.data.objects[n] for n in sorted(names)]
+    for ob in baked:
+        ob.hide_viewport = False
+        ob.hide_select = False
+        ob.hide_set(False)
+        ob.select_set(True)
+    view_layer.objects.active = baked[0]
+
+
 def _add_target(mat, image) -> None:
     """Add an unconnected float Image Texture node holding ``image`` as the active node."""
     nt = mat.node_tree
@@ -254,6 +291,14 @@ def _configure_cycles(sc, samples, seed, threads, max_bounces) -> None:
     if max_bounces is not None:
         cy.max_bounces = int(max_bounces)
         cy.diffuse_bounces = int(max_bounces)
+        # real materials: light through glass, off metal and past cut-outs is bounded by the
+        # total alone, as baker's paths are
+        cy.glossy_bounces = int(max_bounces)
+        cy.transmission_bounces = int(max_bounces)
+        cy.transparent_max_bounces = int(max_bounces)
+    cy.caustics_reflective = True  # Cycles' defaults, stated: no path is dropped
+    cy.caustics_refractive = True
+    cy.blur_glossy = 0.0
     r = sc.render
     if threads is None:
         r.threads_mode = "AUTO"

@@ -1,6 +1,14 @@
-"""Cycles camera renders for the validator: the diffuse scene with full GI (the reference) and
-the lightmapped scene (every baked surface emits albedo x lightmap through ``LightmapUV``,
-plus its own emission; no lights, black world), through the scene's cameras.
+"""Cycles camera renders for the validator, through the scene's cameras, with the file's own
+materials: the reference (the file's lights and world, full GI) and the lightmapped scene
+(lights off, black world; every baked surface writes its lightmap, read through
+``LightmapUV``, to the AOV ``LIGHTMAP_AOV``).
+
+What a lightmap can show is the diffuse part of the light a camera sees, so both images are
+composed from Cycles' passes at the first surface the camera sees: the reference is
+DiffCol x (DiffDir + DiffInd) + Emit, the lightmapped image DiffCol x lightmap + Emit. The
+specular reflections and what is seen through glass are in neither (mode ``"diffuse"`` with
+``materials="diffuse"`` reduces the materials to Diffuse BSDFs, the reference of bakes made
+before baker read materials).
 
 Renders are written as linear float EXR (scene-referred, no view transform) and read back as
 (H, W, 3) float32 arrays, row 0 = top. `display` applies the scene's view transform (AgX,
@@ -19,13 +27,13 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import BlenderError, InputError
-from .cycles import (_configure_cycles, _reduced_material, add_emission, copy_texture_node,
-                     material_parts, new_node_material)
+from .cycles import (_configure_cycles, _reduced_material)
 from .extract import (BAKE_PROP, GEOMETRY_TYPES, LIGHTMAP_UV, open_blend,
                       quiet_stdout, render_visible_objects)
 
 DEFAULT_CAMERA = "baker_default_view"
 LIGHTMAP_IMAGE = "baker_validate_lightmap_{:02d}"
+LIGHTMAP_AOV = "baker_lightmap"
 
 
 def view_settings(blend_path) -> dict:
@@ -40,58 +48,20 @@ def _view_settings(sc) -> dict:
             "look": v.look, "exposure": float(v.exposure), "gamma": float(v.gamma)}
 
 
-def ocio_config_path() -> Path:
-    """Blender's OCIO config (``config.ocio``), the one its view transforms come from."""
-    import bpy
-
-    folder = bpy.utils.system_resource("DATAFILES", path="colormanagement")
-    path = Path(folder) / "config.ocio"
-    if not path.is_file():
-        raise BlenderError("Blender's OCIO config is missing", subject=f'file "{path}"',
-                           fix="reinstall bpy", code="E-NO-OCIO")
-    return path
-
-
-def display(linear: np.ndarray, settings: dict) -> np.ndarray:
-    """(H, W, 3) scene-linear Rec.709 -> display-encoded values in [0, 1] through the view
-    transform in ``settings`` (see `view_settings`), as Blender does when saving a PNG."""
-    import PyOpenColorIO as OCIO
-
-    cfg = OCIO.Config.CreateFromFile(str(ocio_config_path()))
-    t = OCIO.DisplayViewTransform(src=OCIO.ROLE_SCENE_LINEAR, display=settings["display"],
-                                  view=settings["view"])
-    look = settings.get("look") or "None"
-    if look != "None":
-        pipe = OCIO.LegacyViewingPipeline()
-        pipe.setDisplayViewTransform(t)
-        pipe.setLooksOverrideEnabled(True)
-        pipe.setLooksOverride(look)
-        proc = pipe.getProcessor(cfg)
-    else:
-        proc = cfg.getProcessor(t)
-    cpu = proc.getDefaultCPUProcessor()
-    img = np.ascontiguousarray(np.asarray(linear, np.float32) * np.float32(2.0 ** settings.get("exposure", 0.0)))
-    flat = img.reshape(-1, 3).copy()
-    cpu.applyRGB(flat)
-    out = np.clip(flat.reshape(img.shape), 0.0, 1.0)
-    g = float(settings.get("gamma", 1.0))
-    if g != 1.0 and g > 0:
-        out = out ** (1.0 / g)
-    return out.astype(np.float32)
-
-
 def render_cameras(blend_path, mode: str, *, lightmaps: list[str | Path] | None = None,
                    resolution: int = 256, samples: int = 128, seed: int = 0,
                    bounces: int | None = None, threads: int | None = None,
-                   denoise: bool = False, progress=None) -> dict[str, np.ndarray]:
+                   denoise: bool = False, progress=None, materials: str = "real") -> dict[str, np.ndarray]:
     """Render every scene camera (or one default view framing the scene) of a lightmapped
     .blend; {camera name: (H, W, 3) float32 scene-linear image}.
 
-    mode:       ``"diffuse"``: every material reduced to a Diffuse BSDF of its base colour
-                (textures kept) plus its emission, the file's lights and world, full GI with
-                ``bounces`` (the bake's) -- the reference; ``"lightmapped"``: every baked
-                object emits albedo x lightmap (``lightmaps[atlas]``, EXR paths, bilinear,
-                through ``LightmapUV``) plus its material's emission; lights off, world black
+    mode:       ``"diffuse"``: the file's materials, lights and world, full GI with ``bounces``
+                (the bake's; glossy, transmission and transparent bounces alike), the image
+                DiffCol x (DiffDir + DiffInd) + Emit -- the reference; ``"lightmapped"``:
+                DiffCol x lightmap (``lightmaps[atlas]``, EXR paths, bilinear, through
+                ``LightmapUV``; 0 on objects not baked) + Emit; lights off, world black
+    materials:  "real" or "diffuse" (``"diffuse"`` mode only: every material reduced to a
+                Diffuse BSDF of its base colour plus its emission, rendered whole)
     resolution: longest image side in pixels (the scene's aspect is kept)
     samples, seed: Cycles samples per pixel (adaptive sampling off) and seed
     denoise:    run OpenImageDenoise (albedo + normal guides) on the render
@@ -106,10 +76,14 @@ def render_cameras(blend_path, mode: str, *, lightmaps: list[str | Path] | None 
     cameras = [ob for ob in visible if ob.type == "CAMERA"]
     if not cameras:
         cameras = [_default_camera(bpy, sc, visible)]
+    passes = None
     if mode == "diffuse":
-        _diffuse_materials(bpy, visible)
+        if materials == "diffuse":
+            _diffuse_materials(bpy, visible)
+        else:
+            passes = "diffuse"
         _configure_cycles(sc, samples, seed, threads, bounces)
-        if denoise:
+        if denoise and materials == "diffuse":
             sc.cycles.use_denoising = True
             sc.cycles.denoiser = "OPENIMAGEDENOISE"
             sc.cycles.denoising_input_passes = "RGB_ALBEDO_NORMAL"
@@ -124,7 +98,8 @@ def render_cameras(blend_path, mode: str, *, lightmaps: list[str | Path] | None 
             img.name = LIGHTMAP_IMAGE.format(i)
             img.colorspace_settings.name = "Non-Color"
             images.append(img)
-        _lightmapped_materials(bpy, visible, images)
+        _lightmap_aovs(bpy, visible, images)
+        passes = "lightmapped"
         for ob in visible:
             if ob.type == "LIGHT":
                 ob.hide_render = True
@@ -141,8 +116,10 @@ def render_cameras(blend_path, mode: str, *, lightmaps: list[str | Path] | None 
     r.resolution_y = max(8, int(round(H0 * s)))
     r.resolution_percentage = 100
     r.film_transparent = False
-    r.use_compositing = False
+    r.use_compositing = passes is not None
     r.use_sequencer = False
+    if passes is not None:
+        _pass_compositor(sc, bpy.context.view_layer, passes, denoise and passes == "diffuse")
     im = r.image_settings
     im.file_format = "OPEN_EXR"
     im.color_mode = "RGB"
@@ -194,9 +171,13 @@ def _diffuse_materials(bpy, visible) -> None:
             slot.material = reduced[key]
 
 
-def _lightmapped_materials(bpy, visible, images) -> None:
+def _lightmap_aovs(bpy, visible, images) -> None:
+    """Every baked object's materials (private copies) also write albedo-free lightmap
+    values, through ``LightmapUV``, to the AOV ``LIGHTMAP_AOV``; objects not baked write 0."""
+    from .cycles import real_material_copy
     from .extract import ATLAS_PROP
 
+    copies = {}
     for ob in _geometry(visible):
         baked = (ob.type == "MESH" and LIGHTMAP_UV in ob.data.uv_layers
                  and bool(ob.get(BAKE_PROP, True)))
@@ -206,43 +187,73 @@ def _lightmapped_materials(bpy, visible, images) -> None:
                              subject=f'object "{ob.name}"', code="E-BAD-ATLAS")
         _private_slots(ob)
         for slot in ob.material_slots:
-            slot.material = _emission_material(bpy, slot.material,
-                                               images[atlas] if atlas is not None else None)
+            key = (slot.material.name if slot.material is not None else None, atlas)
+            if key not in copies:
+                m = real_material_copy(bpy, slot.material)
+                nt = m.node_tree
+                aov = nt.nodes.new("ShaderNodeOutputAOV")
+                aov.aov_name = LIGHTMAP_AOV
+                if atlas is not None:
+                    uv = nt.nodes.new("ShaderNodeUVMap")
+                    uv.uv_map = LIGHTMAP_UV
+                    lm = nt.nodes.new("ShaderNodeTexImage")
+                    lm.image = images[atlas]
+                    lm.interpolation = "Linear"
+                    lm.extension = "EXTEND"
+                    nt.links.new(uv.outputs["UV"], lm.inputs["Vector"])
+                    nt.links.new(lm.outputs["Color"], aov.inputs["Color"])
+                else:
+                    aov.inputs["Color"].default_value = (0.0, 0.0, 0.0, 1.0)
+                copies[key] = m
+            slot.material = copies[key]
 
 
-def _emission_material(bpy, mat, lightmap):
-    """Emission = albedo x lightmap (through LightmapUV) + the material's own emission."""
-    base, emission, img_node = material_parts(mat)
-    m, nt, out = new_node_material(bpy, f"{'default' if mat is None else mat.name}.baker_lightmapped")
-    shader = None
-    if lightmap is not None:
-        uv = nt.nodes.new("ShaderNodeUVMap")
-        uv.uv_map = LIGHTMAP_UV
-        lm = nt.nodes.new("ShaderNodeTexImage")
-        lm.image = lightmap
-        lm.interpolation = "Linear"
-        lm.extension = "EXTEND"
-        nt.links.new(uv.outputs["UV"], lm.inputs["Vector"])
-        mul = nt.nodes.new("ShaderNodeMix")
-        mul.data_type = "RGBA"
-        mul.blend_type = "MULTIPLY"
-        mul.inputs["Factor"].default_value = 1.0
-        mul.inputs["A"].default_value = (*base, 1.0)
-        if img_node is not None and img_node.image is not None:
-            tex = copy_texture_node(nt, img_node)
-            nt.links.new(tex.outputs["Color"], mul.inputs["A"])
-        nt.links.new(lm.outputs["Color"], mul.inputs["B"])
-        em = nt.nodes.new("ShaderNodeEmission")
-        em.inputs["Strength"].default_value = 1.0
-        nt.links.new(mul.outputs["Result"], em.inputs["Color"])
-        shader = em.outputs["Emission"]
-    shader = add_emission(nt, shader, emission)
-    if shader is None:  # not baked, not emissive: black (it only occludes)
-        em = nt.nodes.new("ShaderNodeEmission")
-        em.inputs["Color"].default_value = (0.0, 0.0, 0.0, 1.0)
-        shader = em.outputs["Emission"]
-    nt.links.new(shader, out.inputs["Surface"])
-    return m
+def _pass_compositor(sc, view_layer, passes: str, denoise: bool) -> None:
+    """The compositor that writes DiffCol x (DiffDir + DiffInd) + Emit (``"diffuse"``) or
+    DiffCol x AOV(lightmap) + Emit (``"lightmapped"``) as the image; ``denoise``: the diffuse
+    product through OpenImageDenoise (DiffCol as albedo, the Normal pass) before Emit is
+    added."""
+    view_layer.use_pass_diffuse_color = True
+    view_layer.use_pass_emit = True
+    if passes == "diffuse":
+        view_layer.use_pass_diffuse_direct = True
+        view_layer.use_pass_diffuse_indirect = True
+        view_layer.use_pass_normal = True
+    else:
+        if LIGHTMAP_AOV not in [a.name for a in view_layer.aovs]:
+            aov = view_layer.aovs.add()
+            aov.name = LIGHTMAP_AOV
+            aov.type = "COLOR"
+    sc.use_nodes = True
+    nt = sc.node_tree
+    nt.nodes.clear()
+    rl = nt.nodes.new("CompositorNodeRLayers")
+    rl.scene = sc
+    rl.layer = view_layer.name
+    out = nt.nodes.new("CompositorNodeComposite")
+
+    def mix(kind, a, b):
+        n = nt.nodes.new("CompositorNodeMixRGB")
+        n.blend_type = kind
+        n.use_clamp = False
+        n.inputs[0].default_value = 1.0
+        nt.links.new(a, n.inputs[1])
+        nt.links.new(b, n.inputs[2])
+        return n.outputs[0]
+
+    if passes == "diffuse":
+        light = mix("ADD", rl.outputs["DiffDir"], rl.outputs["DiffInd"])
+    else:
+        light = rl.outputs[LIGHTMAP_AOV]
+    diffuse = mix("MULTIPLY", rl.outputs["DiffCol"], light)
+    if denoise:
+        dn = nt.nodes.new("CompositorNodeDenoise")
+        dn.use_hdr = True
+        nt.links.new(diffuse, dn.inputs["Image"])
+        nt.links.new(rl.outputs["Normal"], dn.inputs["Normal"])
+        nt.links.new(rl.outputs["DiffCol"], dn.inputs["Albedo"])
+        diffuse = dn.outputs["Image"]
+    nt.links.new(mix("ADD", diffuse, rl.outputs["Emit"]), out.inputs["Image"])
 
 
 def _default_camera(bpy, sc, visible):

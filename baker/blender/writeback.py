@@ -21,8 +21,8 @@ import numpy as np
 from ..errors import InputError, OutputError
 from ..io import atomic_path
 from ..scene import Scene
-from .extract import (ATLAS_PROP, LIGHTMAP_UV, _matrix, open_blend, quiet_stdout, render_evaluation,
-                      render_visible_objects)
+from .extract import (ATLAS_PROP, LIGHTMAP_UV, _matrix, open_blend, quiet_stdout, realize_instances,
+                      render_evaluation, render_visible_objects)
 
 LIGHTMAP_IMAGE = "baker_lightmap_{:02d}"
 
@@ -76,6 +76,7 @@ def write_lightmapped_blend(src_blend: str | Path, out_path: str | Path, scene: 
                              subject="atlas_of_object", code="E-BAD-SCENE")
 
     bpy = open_blend(src)
+    realize_instances(bpy)  # each instance a real object named as the Scene names it
     bpy_scene = bpy.context.scene
     view_layer = bpy.context.view_layer
     baked = [(i, o) for i, o in enumerate(scene.objects) if o.bake]

@@ -12,6 +12,7 @@ import importlib
 REGISTRY: dict[str, object] = {
     "path": "baker.integrators.path_bake:PathBake",
     "radiosity": "baker.integrators.radiosity_bake:RadiosityBake",
+    "ao": "baker.integrators.ao_bake:AOBake",  # --pass ao
 }
 
 

@@ -1,26 +1,35 @@
 """The path tracer compiled: `FastPathIntegrator`, the default integrator, runs the estimator
 of the numpy reference `path.PathIntegrator` (same estimators, same sample dimensions;
-tests/test_kernels.py checks the two agree) as numba kernels: one pass over all active paths
-per stage, no temporaries, the GIL released so batches run on every core.
+tests/test_kernels.py checks the two agree on Lambertian scenes) as numba kernels: one pass
+over all active paths per stage, no temporaries, the GIL released so batches run on every core.
+Beyond the reference it scatters off real materials (`baker.materials`: glossy, metal, glass)
+and lets rays and shadows through partly transparent surfaces (alpha).
 
 The kernels read named tables built once per bake (`Tables`): the lights
 (`baker.lights_compiled.LightTable`), the world (`baker.envmap.EnvTable`) and the surfaces
-(`baker.shading.SurfaceTable`); the per-point sampling they call lives beside each concept
-(`baker.lights_compiled`, `baker.envmap`, `baker.sampling`, `baker.shading`, the guide's in
-`baker.integrators.guide`). Per path they pass named records of arrays: `Vertices`,
-`ShadowRays`, `Bounces`, `Hits`, `PathState`.
+(`baker.shading.SurfaceTable`, materials included); the per-point sampling they call lives
+beside each concept (`baker.lights_compiled`, `baker.envmap`, `baker.sampling`,
+`baker.shading`, `baker.materials`, the guide's in `baker.integrators.guide`). Per path they
+pass named records of arrays: `Vertices`, `ShadowRays`, `Bounces`, `Hits`, `PathState`.
+
+A vertex on a plain opaque Lambertian (the texel's own, and most surfaces) takes its albedo
+into the path's throughput when the path arrives and bounces cosine-weighted; a vertex on any
+other material keeps the material (`Vertices.mat`) and applies its BSDF at next-event
+estimation and at its bounce.
 
 Stages per bounce (``u`` are the vertex's 8 uniforms: light select, light uv, world uv,
 bounce uv, roulette):
 
 1. `nee_rays`: one light sample and one world sample per path -> the shadow rays worth tracing
    (compacted) + their contributions
-2. Embree ``occluded``; `nee_add` adds the unblocked contributions
-3. `bounce_rays`: cosine-weighted bounce directions -> rays (on guided vertices
-   `guide.guide_bounce`: a cosine / bright-cell mixture)
-4. Embree ``intersect`` (and ``occluded`` for guided rays, then `guide.guide_mix`: the mixture's
-   density); `bounce_resolve` adds world / emission found (MIS), moves the path to the hit,
-   multiplies the albedo, plays Russian roulette.
+2. Embree ``occluded`` (``intersect`` through partly transparent surfaces, `_occluded`);
+   `nee_add` adds the unblocked contributions
+3. `bounce_rays`: bounce directions (cosine-weighted, or drawn from the material) -> rays (on
+   guided vertices `guide.guide_bounce`: a cosine / bright-cell mixture)
+4. Embree ``intersect`` (crossing partly transparent surfaces by chance, `_intersect`; and
+   ``occluded`` for guided rays, then `guide.guide_mix`: the mixture's density);
+   `bounce_resolve` adds world / emission found (MIS), moves the path to the hit, multiplies
+   the albedo or keeps the material, plays Russian roulette.
 """
 
 from __future__ import annotations
@@ -39,7 +48,9 @@ from ..lights import LightSampler
 from ..lights_compiled import G_NA, PMF, LightTable, entry_sample, light_sample, light_table, light_uv, triangle_pdf
 from ..sampling import PI, TexelSampler, concentric_disk, local_to_world, power_weight, sobol_rotated
 from ..scene import Scene
-from ..shading import SurfaceTable, albedo_at, hit_normals, surface_table
+from ..materials import bsdf_eval, bsdf_sample
+from ..sampling import onb
+from ..shading import SurfaceTable, albedo_at, alpha_at, hit_normals, surface_table
 from .path import DIMS_PER_VERTEX, PathIntegrator, PathSettings, SurfacePoints
 
 
@@ -66,16 +77,35 @@ class Tables:
 
 
 class Vertices(NamedTuple):
-    """One vertex per path: (n,3) float64 positions, unit shading and geometric normals."""
+    """One vertex per path: (n,3) float64 positions, unit shading and geometric normals (both
+    on the side the path arrived from), and how it scatters: mat (n,) int64 its material where
+    that is not a plain Lambertian (-1: a Lambertian whose albedo the throughput already holds,
+    the texel's own vertex included), base (n,3) the material's textured base colour, wo (n,3)
+    the unit direction back along the path, enter (n,) bool the geometric normal faces wo."""
 
     P: np.ndarray
     Ns: np.ndarray
     Ng: np.ndarray
+    mat: np.ndarray
+    base: np.ndarray
+    wo: np.ndarray
+    enter: np.ndarray
+
+    @classmethod
+    def empty(cls, n: int) -> "Vertices":
+        return cls(np.empty((n, 3)), np.empty((n, 3)), np.empty((n, 3)), np.empty(n, np.int64),
+                   np.empty((n, 3)), np.empty((n, 3)), np.empty(n, np.bool_))
+
+    def head(self, c: int) -> "Vertices":
+        """The first c vertices."""
+        return Vertices(*(a[:c] for a in self))
 
 
 def vertices_of(pts: SurfacePoints) -> Vertices:
-    """The `Vertices` (float64, C-contiguous) of surface points."""
-    return Vertices(*(np.ascontiguousarray(a, np.float64) for a in (pts.position, pts.normal, pts.geo_normal)))
+    """The `Vertices` (float64, C-contiguous) of texel points: white Lambertians (mat -1)."""
+    n = len(pts.position)
+    P, Ns, Ng = (np.ascontiguousarray(a, np.float64) for a in (pts.position, pts.normal, pts.geo_normal))
+    return Vertices(P, Ns, Ng, np.full(n, -1, np.int64), np.zeros((n, 3)), np.zeros((n, 3)), np.ones(n, np.bool_))
 
 
 class ShadowRays(NamedTuple):
@@ -92,14 +122,24 @@ class ShadowRays(NamedTuple):
 
 class Bounces(NamedTuple):
     """One bounce ray per path: (n,3) float32 origins, (n,3) float64 directions, (n,) float64
-    solid-angle density drawn with, (n,) bool leaves on the geometric normal's side, (n,)
-    float64 throughput scale ((cos/pi) / density: 1 for cosine bounces)."""
+    solid-angle density drawn with (inf: a mirror or refraction lobe), (n,) bool the ray is
+    valid (it leaves on the side its lobe scatters to), (n,) float64 throughput scale ((cos/pi)
+    / density of a cosine or guided bounce from a Lambertian vertex: 1 unguided), (n,3) float64
+    f cos / density of a bounce from a material vertex (mat >= 0), (n,) bool its lobe was a
+    mirror (no MIS for what it finds)."""
 
     org: np.ndarray
     dirs: np.ndarray
     pdf: np.ndarray
     above: np.ndarray
     scale: np.ndarray
+    weight: np.ndarray
+    mirror: np.ndarray
+
+    @classmethod
+    def empty(cls, n: int, scale: np.ndarray) -> "Bounces":
+        return cls(np.empty((n, 3), np.float32), np.empty((n, 3)), np.empty(n), np.empty(n, np.bool_), scale,
+                   np.ones((n, 3)), np.zeros(n, np.bool_))
 
 
 class Hits(NamedTuple):
@@ -125,7 +165,7 @@ class PathState(NamedTuple):
 
 
 @njit(**HELPER)
-def _nee_rays(v, u, a_all, extent, alpha_v, has_lights, lt, et, sr, ls, le, scratch):
+def _nee_rays(v, u, a_all, extent, alpha_v, has_lights, lt, et, st, sr, ls, le, scratch, fc, tmp):
     """Shadow rays of each path at its vertex v (`Vertices`) towards a light and the world,
     only those that need tracing, in path order: row k of sr (`ShadowRays`) is a ray of path
     sr.src[k]. Returns the number of rows.
@@ -134,7 +174,9 @@ def _nee_rays(v, u, a_all, extent, alpha_v, has_lights, lt, et, sr, ls, le, scra
     which the guide never picks.
     a_all > 0: each of the first a_all (analytic) lights is sampled too, light j at
     `light_uv`(u[:, 1:3], j), and the selected sample then only counts where it chose an
-    emissive triangle (what the analytic lights would have given it is theirs now)."""
+    emissive triangle (what the analytic lights would have given it is theirs now).
+    A vertex with a material (v.mat >= 0) weighs each sample by its BSDF (`bsdf_eval`) and
+    its MIS weight by the BSDF's density; fc, tmp: (3,) work."""
     P, Ns, Ng = v.P, v.Ns, v.Ng
     org, dirs, tmax, contrib, src = sr.org, sr.dirs, sr.tmax, sr.contrib, sr.src
     lf = lt.f
@@ -146,6 +188,14 @@ def _nee_rays(v, u, a_all, extent, alpha_v, has_lights, lt, et, sr, ls, le, scra
         gx, gy, gz = Ng[i, 0], Ng[i, 1], Ng[i, 2]
         eps = ray_epsilon(px, py, pz, extent)
         alpha = alpha_v[i]
+        mat = v.mat[i]
+        e1x = e1y = e1z = e2x = e2y = e2z = ox = oy = oz = 0.0
+        if mat >= 0:  # the material's frame (z: the shading normal) and o in it
+            e1x, e1y, e1z, e2x, e2y, e2z = onb(nx, ny, nz)
+            wox, woy, woz = v.wo[i, 0], v.wo[i, 1], v.wo[i, 2]
+            ox = wox * e1x + woy * e1y + woz * e1z
+            oy = wox * e2x + woy * e2y + woz * e2z
+            oz = wox * nx + woy * ny + woz * nz
         for r in range(2 + a_all):
             if r != 1:
                 if not has_lights:
@@ -166,9 +216,17 @@ def _nee_rays(v, u, a_all, extent, alpha_v, has_lights, lt, et, sr, ls, le, scra
                     continue
                 if max(ls[4], ls[5], ls[6]) <= 0.0:
                     continue
-                c = cos / PI
-                w = power_weight(ls[7], alpha * c) if ls[8] > 0.0 else 1.0
-                val0, val1, val2 = ls[4] * c * w, ls[5] * c * w, ls[6] * c * w
+                if mat < 0:
+                    c = cos / PI
+                    w = power_weight(ls[7], alpha * c) if ls[8] > 0.0 else 1.0
+                    val0, val1, val2 = ls[4] * c * w, ls[5] * c * w, ls[6] * c * w
+                else:
+                    pb = bsdf_eval(st.mat_par, mat, v.base[i], ox, oy, oz, wx * e1x + wy * e1y + wz * e1z,
+                                   wx * e2x + wy * e2y + wz * e2z, cos, fc, tmp)
+                    if max(fc[0], fc[1], fc[2]) <= 0.0:
+                        continue
+                    w = power_weight(ls[7], pb) if ls[8] > 0.0 else 1.0
+                    val0, val1, val2 = ls[4] * fc[0] * w, ls[5] * fc[1] * w, ls[6] * fc[2] * w
             else:
                 if et.mode == 0:
                     continue
@@ -177,10 +235,18 @@ def _nee_rays(v, u, a_all, extent, alpha_v, has_lights, lt, et, sr, ls, le, scra
                 cos = nx * wx + ny * wy + nz * wz
                 if not (cos > 0.0 and pdf > 0.0 and gx * wx + gy * wy + gz * wz > 0.0):
                     continue
-                c = cos / PI
                 env_lookup(et, mu, mv, le)  # where it was sampled
-                w = power_weight(pdf, alpha * c) * c / pdf
-                val0, val1, val2 = le[0] * w, le[1] * w, le[2] * w
+                if mat < 0:
+                    c = cos / PI
+                    w = power_weight(pdf, alpha * c) * c / pdf
+                    val0, val1, val2 = le[0] * w, le[1] * w, le[2] * w
+                else:
+                    pb = bsdf_eval(st.mat_par, mat, v.base[i], ox, oy, oz, wx * e1x + wy * e1y + wz * e1z,
+                                   wx * e2x + wy * e2y + wz * e2z, cos, fc, tmp)
+                    if max(fc[0], fc[1], fc[2]) <= 0.0:
+                        continue
+                    w = power_weight(pdf, pb) / pdf
+                    val0, val1, val2 = le[0] * fc[0] * w, le[1] * fc[1] * w, le[2] * fc[2] * w
             side = 1.0 if gx * wx + gy * wy + gz * wz >= 0.0 else -1.0
             ox, oy, oz = px + gx * side * eps, py + gy * side * eps, pz + gz * side * eps
             ox, oy, oz = np.float32(ox), np.float32(oy), np.float32(oz)
@@ -206,11 +272,12 @@ def _nee_rays(v, u, a_all, extent, alpha_v, has_lights, lt, et, sr, ls, le, scra
 
 
 @njit(**JIT)
-def nee_rays(v, u, a_all, extent, alpha_v, has_lights, lt, et, sr):
+def nee_rays(v, u, a_all, extent, alpha_v, has_lights, lt, et, st, sr):
     """`_nee_rays` with its work arrays (which it, compiled without reference counting, cannot
     allocate). Returns the number of shadow rays."""
     ls, le, scratch = np.empty(10), np.empty(3), np.empty(int(lt.g[G_NA]) + 1)
-    return _nee_rays(v, u, a_all, extent, alpha_v, has_lights, lt, et, sr, ls, le, scratch)
+    return _nee_rays(v, u, a_all, extent, alpha_v, has_lights, lt, et, st, sr, ls, le, scratch, np.empty(3),
+                     np.empty(3))
 
 
 @njit(**JIT)
@@ -224,20 +291,43 @@ def nee_add(radiance, beta, alive, contrib, blocked, src, count):
 
 
 @njit(**JIT)
-def bounce_rays(v, u, extent, b):
-    """Cosine-weighted bounces from the vertices v (`Vertices`) into b (`Bounces`: origin,
-    direction, density; above: the ray leaves on the geometric normal's side)."""
+def bounce_rays(v, u, extent, b, mat_par):
+    """Bounces from the vertices v (`Vertices`) into b (`Bounces`): cosine-weighted from
+    Lambertian vertices, drawn from the material (`bsdf_sample`, mat_par: the materials'
+    `MaterialTable.par`) elsewhere. b.above: the ray leaves on the side its lobe scatters to
+    (a refraction crosses the surface). The lobe is chosen with frac(u0 + u3 + 1/2): the
+    vertex's light and world dimensions, whose next-event estimates do not depend on it,
+    so every dimension keeps its place in the path's layout."""
     P, Ns, Ng = v.P, v.Ns, v.Ng
     org, dirs, pdf_bsdf, above = b.org, b.dirs, b.pdf, b.above
+    out, tmp = np.empty(6), np.empty(3)
     m = P.shape[0]
     for i in range(m):
-        dx, dy = concentric_disk(u[i, 5], u[i, 6])
-        dz = math.sqrt(max(0.0, 1.0 - dx * dx - dy * dy))
         nx, ny, nz = Ns[i, 0], Ns[i, 1], Ns[i, 2]
-        wx, wy, wz = local_to_world(dx, dy, dz, nx, ny, nz)
-        pdf_bsdf[i] = max(wx * nx + wy * ny + wz * nz, 0.0) / PI
-        gd = Ng[i, 0] * wx + Ng[i, 1] * wy + Ng[i, 2] * wz
-        above[i] = gd > 0.0
+        mat = v.mat[i]
+        if mat < 0:
+            dx, dy = concentric_disk(u[i, 5], u[i, 6])
+            dz = math.sqrt(max(0.0, 1.0 - dx * dx - dy * dy))
+            wx, wy, wz = local_to_world(dx, dy, dz, nx, ny, nz)
+            pdf_bsdf[i] = max(wx * nx + wy * ny + wz * nz, 0.0) / PI
+            gd = Ng[i, 0] * wx + Ng[i, 1] * wy + Ng[i, 2] * wz
+            above[i] = gd > 0.0
+        else:
+            e1x, e1y, e1z, e2x, e2y, e2z = onb(nx, ny, nz)
+            wox, woy, woz = v.wo[i, 0], v.wo[i, 1], v.wo[i, 2]
+            ox = wox * e1x + woy * e1y + woz * e1z
+            oy = wox * e2x + woy * e2y + woz * e2z
+            oz = wox * nx + woy * ny + woz * nz
+            ul = u[i, 0] + u[i, 3] + 0.5
+            pdf, mirror = bsdf_sample(mat_par, mat, v.base[i], ox, oy, oz, v.enter[i], u[i, 5], u[i, 6],
+                                      ul - math.floor(ul), out, tmp)
+            wx, wy, wz = local_to_world(out[0], out[1], out[2], nx, ny, nz)
+            pdf_bsdf[i] = pdf
+            b.mirror[i] = mirror
+            for c in range(3):
+                b.weight[i, c] = out[3 + c]
+            gd = Ng[i, 0] * wx + Ng[i, 1] * wy + Ng[i, 2] * wz
+            above[i] = pdf > 0.0 and (gd > 0.0 if out[2] > 0.0 else gd < 0.0)
         side = 1.0 if gd >= 0.0 else -1.0
         eps = ray_epsilon(P[i, 0], P[i, 1], P[i, 2], extent)
         for c in range(3):
@@ -249,7 +339,8 @@ def bounce_rays(v, u, extent, b):
 def _bounce_resolve(alive, u, b, hit, paths, v, nxt, kept, depth, rr_depth, last, has_emissive, lt, et, st,
                     le, alb, scratch):
     """World / emission found by the bounces b (`Bounces`, MIS), then each path moves to its
-    hit (`Hits`), takes the albedo there and plays Russian roulette. Row i is path alive[i]
+    hit (`Hits`), takes the albedo there (a Lambertian) or keeps its material for the next
+    bounce (`Vertices.mat`), and plays Russian roulette. Row i is path alive[i]
     of paths (`PathState`), at vertex v[i] (`Vertices`). b.pdf[i]: the solid-angle density
     the bounce was drawn with (cos/pi, or the guide's mixture); b.scale[i]: (cos/pi) /
     b.pdf[i], which the throughput takes with the albedo; paths.g_scale[alive[i]]: the
@@ -268,12 +359,16 @@ def _bounce_resolve(alive, u, b, hit, paths, v, nxt, kept, depth, rr_depth, last
         wx, wy, wz = dirs[i, 0], dirs[i, 1], dirs[i, 2]
         if not above[i]:
             continue
+        if v.mat[i] >= 0:  # the material's f cos / density
+            for c in range(3):
+                beta[a, c] *= b.weight[i, c]
+        mirror = b.mirror[i]
         h = tri[i]
         if h < 0:
             if et.mode != 0:
                 pe = env_eval_pdf(et, wx, wy, wz, le)
                 # scale: cos/pi over the density drawn with (1 without a guide)
-                w = power_weight(pdf_bsdf[i], pe) * scale[i]
+                w = scale[i] if mirror else power_weight(pdf_bsdf[i], pe) * scale[i]
                 for c in range(3):
                     radiance[a, c] += beta[a, c] * le[c] * w
             continue
@@ -281,7 +376,7 @@ def _bounce_resolve(alive, u, b, hit, paths, v, nxt, kept, depth, rr_depth, last
         if has_emissive and lt.entry_of_tri[h] >= 0:
             pl = triangle_pdf(h, P[i, 0], P[i, 1], P[i, 2], Ns[i, 0], Ns[i, 1], Ns[i, 2], wx, wy,
                               wz, th, lt, scratch)
-            w = power_weight(pdf_bsdf[i], pl) * scale[i]
+            w = scale[i] if mirror else power_weight(pdf_bsdf[i], pl) * scale[i]
             for c in range(3):
                 radiance[a, c] += beta[a, c] * st.tri_emission[h, c] * w
         if last:
@@ -295,8 +390,14 @@ def _bounce_resolve(alive, u, b, hit, paths, v, nxt, kept, depth, rr_depth, last
         albedo_at(st, h, b1, b2, alb, le)
         if not scale[i] > 0.0:
             continue
-        for c in range(3):
-            beta[a, c] *= alb[c] * scale[i]
+        hm = st.tri_mat[h]
+        lambert = st.mat_lambert[hm]
+        if lambert:
+            for c in range(3):
+                beta[a, c] *= alb[c] * scale[i]
+        else:  # its BSDF applies at its bounce
+            for c in range(3):
+                beta[a, c] *= scale[i]
         # roulette on the throughput without the guide's scales (g_scale): a path the guide
         # weighted down must go on with its small weight, not be boosted back to full weight
         g_scale[a] *= scale[i]
@@ -311,6 +412,11 @@ def _bounce_resolve(alive, u, b, hit, paths, v, nxt, kept, depth, rr_depth, last
         P_new[j, 0], P_new[j, 1], P_new[j, 2] = hx, hy, hz
         Ns_new[j, 0], Ns_new[j, 1], Ns_new[j, 2] = sx_, sy_, sz_
         Ng_new[j, 0], Ng_new[j, 1], Ng_new[j, 2] = gx, gy, gz
+        nxt.mat[j] = -1 if lambert else hm
+        for c in range(3):
+            nxt.base[j, c] = alb[c]
+        nxt.wo[j, 0], nxt.wo[j, 1], nxt.wo[j, 2] = -wx, -wy, -wz
+        nxt.enter[j] = st.geo_n[h, 0] * wx + st.geo_n[h, 1] * wy + st.geo_n[h, 2] * wz < 0.0
         n_kept += 1
     return n_kept
 
@@ -321,6 +427,51 @@ def bounce_resolve(alive, u, b, hit, paths, v, nxt, kept, depth, rr_depth, last,
     le, alb, scratch = np.empty(3), np.empty(3), np.empty(int(lt.g[G_NA]) + 1)
     return _bounce_resolve(alive, u, b, hit, paths, v, nxt, kept, depth, rr_depth, last, has_emissive, lt, et,
                            st, le, alb, scratch)
+
+
+@njit(**JIT)
+def alpha_values(tri, hu, hv, st, out):
+    """out[k] = the coverage (alpha) of the surface each ray k hit (tri >= 0), else 1."""
+    tmp = np.empty(3)
+    for k in range(tri.shape[0]):
+        h = tri[k]
+        out[k] = alpha_at(st, h, float(hu[k]), float(hv[k]), tmp) if h >= 0 else 1.0
+
+
+@njit(**JIT)
+def past_hits(org, dirs, t, tri, st, extent, out):
+    """out[k] = the hit point org[k] + t[k] dirs[k], moved one ray offset through its surface
+    (triangle tri[k]) to the side the ray goes on: the origin that continues the ray."""
+    for k in range(tri.shape[0]):
+        h = tri[k]
+        px = float(org[k, 0]) + float(dirs[k, 0]) * float(t[k])
+        py = float(org[k, 1]) + float(dirs[k, 1]) * float(t[k])
+        pz = float(org[k, 2]) + float(dirs[k, 2]) * float(t[k])
+        gd = st.geo_n[h, 0] * dirs[k, 0] + st.geo_n[h, 1] * dirs[k, 1] + st.geo_n[h, 2] * dirs[k, 2]
+        side = 1.0 if gd >= 0.0 else -1.0
+        eps = ray_epsilon(px, py, pz, extent)
+        out[k, 0] = np.float32(px + st.geo_n[h, 0] * side * eps)
+        out[k, 1] = np.float32(py + st.geo_n[h, 1] * side * eps)
+        out[k, 2] = np.float32(pz + st.geo_n[h, 2] * side * eps)
+
+
+@njit(**JIT)
+def crossing_uniforms(texel, s, salt, out):
+    """out[k] = a uniform in [0, 1) hashed from (texel[k], s[k], salt) (SplitMix64): the draw
+    that decides whether path k's ray crosses a partly transparent surface, the same whatever
+    the batch or thread the path runs in."""
+    for k in range(texel.shape[0]):
+        x = np.uint64(texel[k]) * np.uint64(0x9E3779B97F4A7C15) + np.uint64(s[k]) * np.uint64(0xBF58476D1CE4E5B9)
+        x += np.uint64(salt) * np.uint64(0x94D049BB133111EB)
+        x ^= x >> np.uint64(30)
+        x *= np.uint64(0xBF58476D1CE4E5B9)
+        x ^= x >> np.uint64(27)
+        x *= np.uint64(0x94D049BB133111EB)
+        x ^= x >> np.uint64(31)
+        out[k] = np.float64(np.int64(x >> np.uint64(11))) * (1.0 / 9007199254740992.0)
+
+
+MAX_CROSSINGS = 64  # partly transparent surfaces a ray crosses at most (then it stops at the next)
 
 
 # ----------------------------------------------------------------------------- driver
@@ -366,10 +517,76 @@ class FastPathIntegrator(PathIntegrator):
         sr = ShadowRays(np.empty((rows, 3), np.float32), np.empty((rows, 3), np.float32),
                         np.empty(rows, np.float32), np.empty((rows, 3)), np.empty(rows, np.int64))
         tb = self.tables
-        k = nee_rays(v, u, every_light, tb.extent, alpha, not self.lights.empty, tb.lights, tb.env, sr)
-        blocked = self.accel.occluded(sr.org[:k], sr.dirs[:k], sr.tmax[:k])
-        self._count(k)
+        k = nee_rays(v, u, every_light, tb.extent, alpha, not self.lights.empty, tb.lights, tb.env, tb.surf, sr)
+        blocked = self._occluded(sr, k)
         nee_add(paths.radiance, paths.beta, alive, sr.contrib, blocked, sr.src, k)
+
+    def _occluded(self, sr: ShadowRays, k: int) -> np.ndarray:
+        """(k,) bool: shadow ray j < k is blocked. Partly transparent surfaces (alpha) let
+        their share of the light through: sr.contrib[j] is multiplied by 1 - alpha of each
+        one crossed (Cycles' transparent shadows); opaque ones block."""
+        surf = self.tables.surf
+        if not surf.has_alpha:
+            self._count(k)
+            return self.accel.occluded(sr.org[:k], sr.dirs[:k], sr.tmax[:k])
+        org, dirs, tmax = sr.org[:k].copy(), sr.dirs[:k], sr.tmax[:k].copy()
+        blocked = np.zeros(k, np.bool_)
+        rows = np.arange(k)
+        for _ in range(MAX_CROSSINGS):
+            tri, t, hu, hv = self.accel.intersect(org[rows], dirs[rows], tmax[rows])
+            self._count(len(rows))
+            hit = tri >= 0
+            alpha = np.empty(len(rows))
+            alpha_values(tri, hu, hv, surf, alpha)
+            opaque = hit & (alpha >= 1.0)
+            blocked[rows[opaque]] = True
+            part = np.flatnonzero(hit & ~opaque)
+            rows, tri, t = rows[part], tri[part], t[part]
+            if not rows.size:
+                return blocked
+            sr.contrib[rows] *= (1.0 - alpha[part])[:, None]
+            new = np.empty((len(rows), 3), np.float32)
+            past_hits(org[rows], dirs[rows], t, tri, surf, self.tables.extent, new)
+            org[rows] = new
+            tmax[rows] -= t
+        blocked[rows] = True
+        return blocked
+
+    def _intersect(self, b: Bounces, texel: np.ndarray, s: np.ndarray, depth: int) -> Hits:
+        """The bounces' hits. A ray crosses a partly transparent surface with probability
+        1 - alpha there (a uniform of its path's own, `crossing_uniforms`) and goes on to
+        the next; its distance t stays measured from b.org."""
+        surf = self.tables.surf
+        tri, t, hu, hv = self.accel.intersect(b.org, b.dirs)
+        self._count(len(b.org))
+        if not surf.has_alpha:
+            return Hits(tri, t, hu, hv)
+        rows = np.flatnonzero(tri >= 0)
+        org = b.org.copy()
+        for crossing in range(MAX_CROSSINGS):
+            if not rows.size:
+                break
+            alpha, draw = np.empty(len(rows)), np.empty(len(rows))
+            alpha_values(tri[rows], hu[rows], hv[rows], surf, alpha)
+            crossing_uniforms(texel[rows], s[rows], depth * MAX_CROSSINGS + crossing, draw)
+            rows = rows[draw >= alpha]
+            if not rows.size:
+                break
+            new = np.empty((len(rows), 3), np.float32)
+            past_hits(org[rows], b.dirs[rows], t[rows] - self._travelled(org[rows], b.org[rows], b.dirs[rows]),
+                      tri[rows], surf, self.tables.extent, new)
+            org[rows] = new
+            tri2, t2, hu2, hv2 = self.accel.intersect(new, b.dirs[rows])
+            self._count(len(rows))
+            t2 = t2 + self._travelled(new, b.org[rows], b.dirs[rows])
+            tri[rows], t[rows], hu[rows], hv[rows] = tri2, t2, hu2, hv2
+            rows = rows[tri2 >= 0]
+        return Hits(tri, t, hu, hv)
+
+    @staticmethod
+    def _travelled(p: np.ndarray, org: np.ndarray, dirs: np.ndarray) -> np.ndarray:
+        """(n,) float32 distance from org to p along the unit dirs."""
+        return np.einsum("ij,ij->i", p.astype(np.float64) - org, dirs).astype(np.float32)
 
     def _dims(self, settings: PathSettings) -> int:
         from .guide import DIMS
@@ -400,6 +617,10 @@ class FastPathIntegrator(PathIntegrator):
         has_emissive = len(self.lights.emissive_triangles) > 0
         g = self.guide if pts.triangle is not None else None
         g_depth = 0 if g is None else min(g.depth, settings.bounces)  # guided: depth < g_depth
+        if not tb.surf.mat_lambert.all():
+            # the guide's mixture is a cosine one (texel vertices only) and its rays see
+            # every surface as opaque (none where some are not)
+            g_depth = 0 if tb.surf.has_alpha else min(g_depth, 1)
         obj = g.tri_object[pts.triangle] if g is not None else None  # each vertex's object
         ones = np.ones(m)
         g_d0 = super()._dims(settings)
@@ -422,20 +643,18 @@ class FastPathIntegrator(PathIntegrator):
                 ug = self._uniforms(sampler, texel[alive], s[alive], g_d0 + DIMS * depth, DIMS)
                 b, hit = self._guided_bounce(g, v, obj, u, ug)
             else:
-                b = Bounces(np.empty((n, 3), np.float32), np.empty((n, 3), np.float64), np.empty(n),
-                            np.empty(n, np.bool_), ones[:n])
-                bounce_rays(v, u, tb.extent, b)
-                hit = Hits(*self.accel.intersect(b.org, b.dirs))
-                self._count(n)
+                b = Bounces.empty(n, ones[:n])
+                bounce_rays(v, u, tb.extent, b, tb.surf.mat_par)
+                hit = self._intersect(b, texel[alive], s[alive], depth)
             kept = np.empty(n, np.int64)
-            nxt = Vertices(np.empty((n, 3)), np.empty((n, 3)), np.empty((n, 3)))
+            nxt = Vertices.empty(n)
             c = bounce_resolve(alive, u, b, hit, paths, v, nxt, kept, depth, settings.rr_depth, last,
                                has_emissive, tb.lights, tb.env, tb.surf)
             if last or not c:
                 break
             k = kept[:c]
             alive = alive[k]
-            v = Vertices(nxt.P[:c], nxt.Ns[:c], nxt.Ng[:c])
+            v = nxt.head(c)
             if depth + 1 < g_depth:
                 obj = g.tri_object[hit.tri[k]]
         if direct_out is not None and depth == 0:
@@ -475,4 +694,4 @@ class FastPathIntegrator(PathIntegrator):
         self._count(int(cos_rows.size + g_rows.size))
         pdf_mix, scale = np.empty(n), np.empty(n)
         guide_mix(obj, gt, dirs, pdf_cos, above, tri, t, hu, hv, tb.surf.geo_n, pdf_mix, scale)
-        return Bounces(org, dirs, pdf_mix, above, scale), Hits(tri, t, hu, hv)
+        return Bounces(org, dirs, pdf_mix, above, scale, np.ones((n, 3)), np.zeros(n, np.bool_)), Hits(tri, t, hu, hv)

@@ -54,20 +54,18 @@ MAX_CELLS = 4096  # the brightest cells are guided, at most this many
 DIMS = 2  # per guided vertex: technique, cell (the point in the cell uses the bounce's two)
 
 
-@dataclass
-class Guide:
-    """The guide's flat int64 / float64 tables (`table`: what `guide_bounce` / `guide_mix` read).
+class GuideTable(NamedTuple):
+    """The guide's flat int64 / float64 tables, what `guide_bounce` / `guide_mix` read.
 
     base, width, height: (T,) offset of each triangle's atlas in the cell arrays (-1: none)
         and that atlas' size; q: (T,3,2) image coordinates of its corners; jac: (T,) cells
-        per square metre; corner_pos: (T,3,3); tri_object: (T,) the object of each triangle.
+        per square metre; corner_pos: (T,3,3).
     owner: (C,) the triangle owning each cell (-1: none); cand: (C,) the cell's index among
         the guided cells (-1: not guided).
     prob, cdf: (O, K) each receiving object's probability of each guided cell and its running
         sum; alpha: (O,) the share of that object's bounces drawn by cosine sampling (1: the
         object sees none of the bright cells and is never guided).
     tri, x, y: (K,) each guided cell's owner, column and row.
-    depth: guided vertices are those with depth < ``depth``.
     """
 
     base: np.ndarray
@@ -75,8 +73,6 @@ class Guide:
     height: np.ndarray
     q: np.ndarray
     jac: np.ndarray
-    corner_pos: np.ndarray
-    tri_object: np.ndarray
     owner: np.ndarray
     cand: np.ndarray
     prob: np.ndarray
@@ -85,35 +81,27 @@ class Guide:
     tri: np.ndarray
     x: np.ndarray
     y: np.ndarray
+    corner_pos: np.ndarray
+
+
+@dataclass
+class Guide:
+    """A bake's guide: its `GuideTable` (whose arrays read as the guide's own: ``g.alpha``),
+    tri_object (T,) the object of each triangle, and depth: guided vertices are those with
+    depth < ``depth``."""
+
+    table: GuideTable
+    tri_object: np.ndarray
     depth: int = 2
 
-    @property
-    def table(self) -> "GuideTable":
-        """The tables the kernels read."""
-        return GuideTable(*(getattr(self, f) for f in GuideTable._fields))
+    def __getattr__(self, name):
+        if name == "table":  # not set yet (copy, pickle): no table to look in
+            raise AttributeError(name)
+        return getattr(self.table, name)
 
     @property
     def cells(self) -> int:
-        return int(self.tri.size)
-
-
-class GuideTable(NamedTuple):
-    """`Guide`'s arrays that the kernels read (the same names and meanings)."""
-
-    base: np.ndarray
-    width: np.ndarray
-    height: np.ndarray
-    q: np.ndarray
-    jac: np.ndarray
-    owner: np.ndarray
-    cand: np.ndarray
-    prob: np.ndarray
-    cdf: np.ndarray
-    alpha: np.ndarray
-    tri: np.ndarray
-    x: np.ndarray
-    y: np.ndarray
-    corner_pos: np.ndarray
+        return int(self.table.tri.size)
 
 
 def build(scene, atlas, texel_sets, radiance, depth: int = 2,
@@ -198,10 +186,10 @@ def build(scene, atlas, texel_sets, radiance, depth: int = 2,
     def i64(a):
         return np.ascontiguousarray(a, np.int64)
 
-    return Guide(base=i64(base), width=i64(width), height=i64(height), q=c64(q), jac=c64(jac),
-                 corner_pos=c64(p), tri_object=i64(tri_object), owner=i64(owner), cand=i64(cand),
-                 prob=c64(prob), cdf=c64(cdf), alpha=c64(alpha), tri=i64(k_tri), x=i64(x),
-                 y=i64(y), depth=int(depth))
+    table = GuideTable(base=i64(base), width=i64(width), height=i64(height), q=c64(q), jac=c64(jac),
+                       owner=i64(owner), cand=i64(cand), prob=c64(prob), cdf=c64(cdf), alpha=c64(alpha),
+                       tri=i64(k_tri), x=i64(x), y=i64(y), corner_pos=c64(p))
+    return Guide(table, tri_object=i64(tri_object), depth=int(depth))
 
 
 # ----------------------------------------------------------------------------- compiled

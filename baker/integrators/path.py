@@ -12,6 +12,9 @@ default (`settings.MAX_BOUNCES`, where roulette has ended every path); ``bounces
 user's cap (0 = direct light only, as Cycles' Direct pass).
 
 All paths of a chunk advance together; Embree is called on whole arrays.
+
+This numpy version is the test oracle of the compiled one (`fast_path`) and reads every
+material as a Lambertian of its base colour; the compiled one scatters the others too.
 """
 
 from __future__ import annotations

@@ -27,7 +27,8 @@ class RadiosityBake(Integrator):
                                denoise=partial(_denoise, img, tx.valid_mask(), ctx.cfg.dilate))
                    for img, film, tx in zip(rad.images, rad.films, ctx.texel_sets)]
         saved = TRANSPORT_FILE if rad.transport is not None else None  # matrix-free: none
-        return Integrated(atlases, rays=rad.rays, stats=dict(rad.stats), warnings=list(rad.warnings),
+        return Integrated(atlases, rays=rad.rays, stats=dict(rad.stats),
+                          warnings=list(rad.warnings) + _lambertian_only(ctx.scene),
                           manifest={"transport": saved}, transport=rad.transport)
 
 
@@ -36,3 +37,17 @@ def _denoise(image, filled, rings: int):
     from ..denoise import denoise_atlas
 
     return denoise_atlas(image, filled, None, rings)
+
+
+def _lambertian_only(scene) -> list[str]:
+    """The warning for materials radiosity reads as Lambertians of their base colour (its
+    patches exchange light diffusely: no gloss, metal, glass or alpha)."""
+    from ..materials import is_lambertian
+
+    used = set(scene.tri_material.tolist())
+    other = [m.name for i, m in enumerate(scene.materials) if i in used and not is_lambertian(m)]
+    if not other:
+        return []
+    return [f"radiosity treats {len(other)} material(s) as Lambertian of their base colour "
+            f"({', '.join(sorted(other)[:5])}{', ...' if len(other) > 5 else ''}): their gloss, "
+            "metal, glass and alpha are left out; --method path scatters them as Cycles does"]

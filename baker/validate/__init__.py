@@ -10,16 +10,20 @@ It reads a bake folder (``manifest.json``, the lightmap EXRs, ``lightmapped.blen
 Exit status 0 when every threshold holds, 1 otherwise, 2 for bad input (BakeError).
 
 Texel space. Cycles bakes its Diffuse pass (Direct + Indirect, Color off) into the same
-``LightmapUV`` layer, every material reduced to a Diffuse BSDF of its base colour (textures
-kept), adaptive sampling and denoising off, with ``SEEDS`` seeds of ``spp / SEEDS`` samples
-each: every texel gets a reference mean and the variance of that mean. Cycles' total and
+``LightmapUV`` layer, with the file's own materials (glass, metal, alpha cut-outs transport
+light as Cycles computes it), adaptive sampling and denoising off, with ``SEEDS`` seeds of
+``spp / SEEDS`` samples each: every texel gets a reference mean and the variance of that mean. Cycles' total and
 diffuse bounce limit is the bake's (`reference_bounces`): ``UNBOUNDED_BOUNCES`` (1024, Cycles'
 maximum) for an unbounded bake (manifest ``bounces`` null), the cap for a capped one, and 8 for
 a manifest without ``bounces`` (written when every bake was capped at 8).
 Compared texels are those both bakers treat alike (valid, not moved by the leak guard, centre
-inside its triangle, fully covered) and farther than two texel widths from an emitter (there
+inside its triangle, fully covered), farther than two texel widths from an emitter (there
 irradiance changes by orders of magnitude inside one texel and both estimators are
-heavy-tailed). On luminance, per object and per atlas:
+heavy-tailed) and on a surface with a diffuse lobe: where base x (1 - metallic) x
+(1 - transmission) x alpha is below ``bake.DIFFUSE_MIN`` (metal, glass, the clear part of a
+cut-out, black paint) Cycles' Diffuse bake has no colour to divide by and gives 0 whatever
+light arrives; those texels are counted (``no_diffuse_texels`` per atlas), not compared.
+On luminance, per object and per atlas:
 
 - bias: sum(baker) / sum(Cycles) - 1;
 - noise-corrected relative RMSE: sqrt(mean((b - c)^2) - mean(var c)) / mean(c), i.e. the
@@ -33,9 +37,10 @@ heavy-tailed). On luminance, per object and per atlas:
   same object (4 seeds give only 3 degrees of freedom per texel);
 - the worst texels (largest |z|): object, atlas pixel, values.
 
-Camera space. For every camera (or one default view framing the scene), a Cycles render of
-the diffuse scene with full GI and a render of the lightmapped scene (emission = albedo x
-lightmap through LightmapUV + the material's own emission; no lights, black world), both
+Camera space. For every camera (or one default view framing the scene), the diffuse part of
+a Cycles render with full GI and the file's materials, DiffCol x (DiffDir + DiffInd) + Emit
+(what a lightmap can show), and the lightmapped scene, DiffCol x lightmap (through
+LightmapUV, a shader AOV) + Emit (no lights, black world), both
 through the scene's view transform (the Cornell box: AgX, display sRGB) with OpenColorIO and
 Blender's config; CIEDE2000 maps (colour-science, sRGB display -> CIE Lab, D65) and FLIP
 maps (flip-evaluator, LDR), with means and percentiles.
@@ -67,9 +72,9 @@ box, 9 % in blend_files/room_door_ajar.blend, both against 4096+ spp references)
 0.5 % of texels failing the Z-test, judged only when the bake
 saved its variance (measured 0.07 %; with the estimate, 1.4 %, so it is then reported, not
 judged); ``FAIL_DELTA_E`` mean CIEDE2000 3.0 per camera (measured 1.7). The camera reference
-is denoised (OpenImageDenoise): at 128 spp two undenoised Cycles renders differ by a mean
-ΔE of 2.6 from each other, more than the error looked for; the texel reference is never
-denoised.
+is denoised (OpenImageDenoise on the diffuse product, DiffCol as albedo): at 128 spp two
+undenoised Cycles renders differ by a mean ΔE of 2.6 from each other, more than the error
+looked for; the texel reference is never denoised.
 
 The package, one job a module (each imports only the ones before it, ``defaults`` none):
 

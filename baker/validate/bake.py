@@ -89,11 +89,48 @@ def load_bake(out_dir: str | Path, *, threads: int | None = None) -> Bake:
     return Bake(out_dir, m, scene, atlas, lightmaps, texels, variances, blend, raws)
 
 
-def compared_texels(scene, tx, gap: float = 2.0) -> np.ndarray:
-    """(N,) bool over ``tx``: valid, not moved, centre inside, fully covered, and farther than
-    ``gap`` texel widths from every emissive object's bounding box. The one rule of which
-    texels baker and Cycles bake alike (the validator, scripts/bench.py and the tests)."""
+DIFFUSE_MIN = 1e-3  # diffuse weight (max channel) below which Cycles' Diffuse bake has nothing
+
+
+def diffuse_weight(scene, tx) -> np.ndarray:
+    """(N, 3) float64 diffuse weight of each texel's material at its sample point: base colour
+    (texture applied) x (1 - metallic) x (1 - transmission) x alpha (texture applied)."""
+    from ..shading import Albedo, bilinear, interpolate
+
+    tri, bary = tx.triangle, tx.bary.astype(np.float64)
+    w = Albedo(scene)(tri, bary)
+    mats = scene.materials
+    k = np.array([(1 - m.metallic) * (1 - m.transmission) * m.alpha for m in mats], np.float64)
+    w = w * k[scene.tri_material[tri]][:, None]
+    at = np.array([m.alpha_texture for m in mats], np.int64)[scene.tri_material[tri]]
+    for t in np.unique(at[at >= 0]):
+        sel = np.flatnonzero(at == t)
+        uv = interpolate(scene.corner_uvs, tri[sel], bary[sel])
+        w[sel] *= bilinear(scene.textures[int(t)], uv)[:, :1]
+    return w
+
+
+def diffuse_texels(scene, tx, floor: float = DIFFUSE_MIN) -> np.ndarray:
+    """(N,) bool over ``tx``: the texel's surface has a diffuse lobe (`diffuse_weight` above
+    ``floor`` in some channel). Elsewhere (metal, glass, the clear part of a cut-out, a black
+    surface) Cycles' Diffuse bake divides nothing and gives 0 whatever light arrives, so those
+    texels are not compared (the report counts them)."""
+    n = len(tx.pixel)
+    if getattr(scene, "materials", None) is None:  # a stand-in scene without materials
+        return np.ones(n, bool)
+    if not n:
+        return np.zeros(0, bool)
+    return diffuse_weight(scene, tx).max(axis=1) > floor
+
+
+def compared_texels(scene, tx, gap: float = 2.0, diffuse: bool = True) -> np.ndarray:
+    """(N,) bool over ``tx``: valid, not moved, centre inside, fully covered, farther than
+    ``gap`` texel widths from every emissive object's bounding box and (``diffuse``) with a
+    diffuse lobe (`diffuse_texels`). The one rule of which texels baker and Cycles bake alike
+    (the validator, scripts/bench.py and the tests)."""
     ok = tx.valid & ~tx.moved & tx.center_inside & (tx.coverage > 0.999)
+    if diffuse and ok.any():
+        ok &= diffuse_texels(scene, tx)
     em = scene.triangle_emission().max(axis=1) > 0
     if gap > 0 and em.any() and len(tx):
         p = tx.position.astype(np.float64)

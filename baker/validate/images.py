@@ -36,7 +36,7 @@ def camera_metrics(ref: np.ndarray, test: np.ndarray, vs: dict) -> dict:
     image width, relative to the mean luminance (what reads as blotches)."""
     from scipy.ndimage import gaussian_filter
 
-    from ..blender.render import display
+    from ..tonemap import display
     from ..color import LUMA
 
     lr, lt = ref.astype(np.float64) @ LUMA, test.astype(np.float64) @ LUMA

@@ -92,7 +92,8 @@ def reference_key(bake: Bake, spp: int, resolution: int, bounces: int | None = N
             h.update(chunk)
     return {"blend_sha256": h.hexdigest(), "sizes": [list(s) for s in bake.atlas.sizes],
             "spp": int(spp), "bounces": int(bounces),
-            "resolution": int(resolution), "camera_denoise": True, "reference_version": 1}
+            "resolution": int(resolution), "camera_denoise": True,
+            "reference_version": 2}  # 2: real materials (1: reduced to diffuse)
 
 
 def compute_reference(bake: Bake, *, spp: int = DEFAULT_SPP, resolution: int = RESOLUTION,

@@ -33,7 +33,8 @@ def validate(out_dir: str | Path, report_dir: str | Path | None = None, *, spp: 
                computed with the same settings. By default the report folder's own cached
                reference is reused the same way.
     """
-    from ..blender.render import display, render_cameras, view_settings
+    from ..blender.render import render_cameras, view_settings
+    from ..tonemap import display
 
     t0 = time.perf_counter()
     th = thresholds or Thresholds()

@@ -11,7 +11,7 @@ import numpy as np
 
 from ..color import LUMA
 from ..texels import scatter
-from .bake import Bake, compared_texels
+from .bake import Bake, compared_texels, diffuse_texels
 from .defaults import ALPHA, MIN_TEXELS, TRUNCATION_FLAG
 from .reference import Reference
 
@@ -134,9 +134,11 @@ def texel_metrics(bake: Bake, ref: Reference, alpha: float = ALPHA, worst: int =
     names = [o.name for o in bake.scene.objects]
     spp_bake = int(bake.manifest["settings"].get("samples", bake.manifest["stats"].get("samples", 64)))
     per_seed = int(ref.key.get("spp_per_seed", 1))
-    parts = []
+    parts, no_diffuse = [], []
     for i, tx in enumerate(bake.texels):
-        ok = compared_texels(bake.scene, tx)
+        ok_any = compared_texels(bake.scene, tx, diffuse=False)
+        ok = ok_any & diffuse_texels(bake.scene, tx) if ok_any.any() else ok_any
+        no_diffuse.append(int((ok_any & ~ok).sum()))
         H, W = tx.height, tx.width
         seeds_l = ref.texel_seeds[i].astype(np.float64) @ LUMA  # (K, H, W)
         K = seeds_l.shape[0]
@@ -211,6 +213,7 @@ def texel_metrics(bake: Bake, ref: Reference, alpha: float = ALPHA, worst: int =
             objects[names[o]] = g
         st["objects"] = objects
         st["index"] = i
+        st["no_diffuse_texels"] = no_diffuse[i]  # comparable but without a diffuse lobe: not compared
         st["width"], st["height"] = tx.width, tx.height
         st["variance_source"] = part.source
         st["variance_from_bake"] = bake.variances[i] is not None

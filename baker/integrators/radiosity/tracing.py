@@ -202,13 +202,14 @@ class RadiosityIntegrator:
 
     def _cosine(self, pts: SurfacePoints, u: np.ndarray):
         """Cosine rays at u (M,2) from ``pts``, traced: (wi, above, tri, t, bary)."""
+        from ...materials import NPAR
         from ..fast_path import Bounces, bounce_rays, vertices_of
 
         m = len(u)
         uu = np.zeros((m, 7))
         uu[:, 5:7] = u  # the kernel reads a path vertex's bounce dimensions
-        b = Bounces(np.empty((m, 3), np.float32), np.empty((m, 3)), np.empty(m), np.empty(m, np.bool_), np.ones(m))
-        bounce_rays(vertices_of(pts), uu, self.accel.extent, b)
+        b = Bounces.empty(m, np.ones(m))
+        bounce_rays(vertices_of(pts), uu, self.accel.extent, b, np.zeros((1, NPAR)))  # Lambertian points
         tri, t, hu, hv = self.accel.intersect(b.org, b.dirs)
         return b.dirs, b.above, tri.astype(np.int64), t, np.column_stack([hu, hv]).astype(np.float64)
 
