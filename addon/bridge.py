@@ -113,7 +113,7 @@ def unwrap(context) -> dict:
 def write_uvs(context, sc, uvs, object_atlas) -> None:
     """LightmapUV from ``uvs`` (T,3,2) onto every baked object of ``sc`` in the open file."""
     from baker.blender.extract import render_evaluation, render_visible_objects
-    from baker.blender.writeback import _replace_with_mesh_object, _triangulated_copy
+    from baker.blender.writeback import _triangulated_copy, install_mesh
 
     baked = [(i, o) for i, o in enumerate(sc.objects) if o.bake]
     visible = render_visible_objects(context.scene, context.view_layer)
@@ -122,16 +122,7 @@ def write_uvs(context, sc, uvs, object_atlas) -> None:
         for i, o in baked:
             built[o.name] = _triangulated_copy(bpy, bpy.data.objects[o.name], dg, uvs[sc.object_triangles(i)])
     for i, o in baked:
-        ob, new_me = bpy.data.objects[o.name], built[o.name]
-        if ob.type == "MESH":
-            old = ob.data
-            ob.modifiers.clear()  # applied in new_me
-            ob.data = new_me
-            if old.users == 0:
-                bpy.data.meshes.remove(old)
-        else:
-            ob = _replace_with_mesh_object(bpy, ob, new_me)
-        new_me.name = ob.name
+        ob = install_mesh(bpy, bpy.data.objects[o.name], built[o.name])
         ob[ATLAS_PROP] = int(object_atlas[i])
 
 

@@ -700,6 +700,24 @@ class _Surface:
     approx: list = field(default_factory=list)
 
 
+def _read_emission(s: _Surface, node, color, strength) -> None:
+    """Set ``s``'s emission from a shader's colour and strength sockets: a linked strength is
+    baked by Cycles with the colour (emission 1, a `Request`); else colour x strength, with
+    an image on the colour read directly (emission = the strength, the image the colour)."""
+    from .material_bake import Request
+
+    if strength.is_linked and _follow(strength)[0] is not None:
+        s.emission = (1.0, 1.0, 1.0)
+        s.emission_src = Request("Emission", node.name, color.identifier, strength.identifier,
+                                 constant=_constant(color, float(strength.default_value)))
+        return
+    k = float(strength.default_value)
+    s.emission = tuple(c * k for c in _rgb(color.default_value))
+    src = _source(node, color, "Emission", "Color") if k != 0 else None
+    if src is not None:
+        s.emission_src, s.emission = src, (k, k, k)
+
+
 def _identity_mapping(node) -> bool:
     if any(s.is_linked for s in node.inputs if s.name != "Vector"):
         return False
@@ -774,18 +792,7 @@ def _read_principled(node) -> _Surface:
     s.alpha_src = _source(node, inp["Alpha"], "Alpha", "Alpha")
     if s.alpha_src is not None:
         s.alpha = 1.0
-    strength, color = inp["Emission Strength"], inp["Emission Color"]
-    if strength.is_linked and _follow(strength)[0] is not None:
-        s.emission = (1.0, 1.0, 1.0)
-        s.emission_src = Request("Emission", node.name, color.identifier, strength.identifier,
-                                 constant=_constant(color, float(strength.default_value)))
-    else:
-        k = float(strength.default_value)
-        s.emission = tuple(c * k for c in _rgb(color.default_value))
-        if k != 0:
-            s.emission_src = _source(node, color, "Emission", "Color")
-            if s.emission_src is not None:
-                s.emission = (k, k, k)
+    _read_emission(s, node, inp["Emission Color"], inp["Emission Strength"])
     for sock, what in _UNMODELLED:
         x = inp.get(sock)
         if x is not None and (x.is_linked or float(x.default_value) != 0.0):
@@ -849,19 +856,7 @@ def _read_shader(node, depth: int = 0) -> _Surface | None:
         return s
     if t == "EMISSION":
         s = _Surface(base=(0.0, 0.0, 0.0), specular=0.0, roughness=1.0)
-        color, strength = node.inputs["Color"], node.inputs["Strength"]
-        from .material_bake import Request
-
-        if strength.is_linked and _follow(strength)[0] is not None:
-            s.emission = (1.0, 1.0, 1.0)
-            s.emission_src = Request("Emission", node.name, color.identifier, strength.identifier,
-                                     constant=_constant(color, float(strength.default_value)))
-        else:
-            k = float(strength.default_value)
-            s.emission = tuple(x * k for x in _rgb(color.default_value))
-            src = _source(node, color, "Emission", "Color") if k != 0 else None
-            if src is not None:
-                s.emission_src, s.emission = src, (k, k, k)
+        _read_emission(s, node, node.inputs["Color"], node.inputs["Strength"])
         return s
     if t == "MIX_SHADER":
         return _read_mix(node, depth)

@@ -90,17 +90,7 @@ def write_lightmapped_blend(src_blend: str | Path, out_path: str | Path, scene: 
                                  fix="extract the scene from this very .blend", code="E-NO-OBJECT")
             built[info.name] = _triangulated_copy(bpy, ob, dg, uvs[scene.object_triangles(i)])
     for i, info in baked:
-        ob = bpy.data.objects[info.name]
-        new_me = built[info.name]
-        if ob.type == "MESH":
-            old = ob.data
-            ob.modifiers.clear()  # already applied in new_me
-            ob.data = new_me
-            if old.users == 0:
-                bpy.data.meshes.remove(old)
-        else:
-            ob = _replace_with_mesh_object(bpy, ob, new_me)
-        new_me.name = ob.name
+        ob = install_mesh(bpy, bpy.data.objects[info.name], built[info.name])
         ob[ATLAS_PROP] = atlas[i]
     if images is not None:
         for k, img in enumerate(images):
@@ -138,6 +128,23 @@ def pack_image(bpy, name: str, image: np.ndarray):
     im.pack()
     im.use_fake_user = True
     return im
+
+
+def install_mesh(bpy, ob, new_me):
+    """Give object ``ob`` the mesh ``new_me`` (its evaluated, triangulated copy with the
+    lightmap UVs: modifiers already applied), in place for a mesh object (the old mesh removed
+    when nothing else uses it), as a new mesh object of the same name otherwise (curves,
+    text). Returns the object that holds it; the mesh takes its name."""
+    if ob.type == "MESH":
+        old = ob.data
+        ob.modifiers.clear()  # already applied in new_me
+        ob.data = new_me
+        if old.users == 0:
+            bpy.data.meshes.remove(old)
+    else:
+        ob = _replace_with_mesh_object(bpy, ob, new_me)
+    new_me.name = ob.name
+    return ob
 
 
 def _triangulated_copy(bpy, ob, dg, lm_uvs: np.ndarray):
