@@ -6,7 +6,9 @@ bake, without tracing a ray.
 The light is linear in the emitter strengths, and a bake stores each emitter's solution
 (transport.npz, see baker/integrators/radiosity/transport.py), so new strengths are a weighted
 sum of them: no ray, no solve (a transport without them, written by an older baker, is
-solved again from its form factors). The gutters are dilated and the atlas denoised as the bake did.
+solved again from its form factors). The gutters are dilated and the atlas denoised as the bake did;
+where every strength changes by one factor c (one emitter, always) the lightmaps are the folder's
+own times c instead (`_uniform_ratio`): what that finishing gives, without running the denoiser.
 
 - NAME is a name from the manifest's ``emitters`` list (a light, an emissive material, or
   ``World``); SCALE (>= 0) multiplies that emitter's strength *at bake time*: relighting twice
@@ -71,7 +73,7 @@ def relight(folder, scales: dict[str, float], out=None) -> dict:
     import numpy as np
 
     from .integrators.radiosity.transport import Transport  # no tracer: no Embree, no xatlas
-    from .io import preview, staged_directory, write_exr, write_json, write_png
+    from .io import preview, read_exr, staged_directory, write_exr, write_json, write_png
     from .manifest import load_manifest, resolve_inside
 
     t0 = time.perf_counter()
@@ -91,31 +93,25 @@ def relight(folder, scales: dict[str, float], out=None) -> dict:
         raise SettingsError(f"unknown emitter(s) {unknown}", subject="relight",
                             fix=f"use one of {names}", code="E-RELIGHT-EMITTER")
     current = dict(manifest.get("relight", {}).get("scales", {}))
-    s = np.array([float(scales.get(n, current.get(n, 1.0))) for n in names])
+    now = np.array([float(current.get(n, 1.0)) for n in names])  # what the folder holds
+    s = np.array([float(scales.get(n, now[i])) for i, n in enumerate(names)])
     solved = not tp.solves_by_sum()
     values, res = tp.relit_values(s)
-    images = tp.images(values)
-    if manifest.get("settings", {}).get("denoise", False):  # as the bake did
-        from .denoise import denoise_atlas
-
-        raw = images
-        images = [denoise_atlas(img, tp.valid_mask(i), None, tp.dilate) for i, img in enumerate(raw)]
+    denoised = manifest.get("settings", {}).get("denoise", False)  # as the bake did
+    raw = tp.images(values) if denoised else []
+    ratio = _uniform_ratio(s, now)  # the folder's float lightmaps x ratio, where one ratio
+    scaled = ratio is not None and manifest.get("exr", {}).get("type") != "half"
+    if scaled:
+        images = [_scaled(read_exr(resolve_inside(folder, a["file"], what="lightmap")), ratio)
+                  for a in manifest["atlases"]]
     else:
-        raw = []
-    from .post import guarantee_image  # the bake's dilation guarantee (pipeline.finish)
-
-    images = [guarantee_image(img, tp.texel_pixel[tp.texel_atlas == i],
-                              tp.texel_pixel[(tp.texel_atlas == i) & tp.texel_valid], tp.dilate)
-              for i, img in enumerate(images)]
-    seams = (manifest.get("seams") or {}).get("file")
-    if seams:  # the bake's seam stitch, on the same seams (seams.Stitch)
-        from .seams import Stitch
-
-        images = Stitch.load(resolve_inside(folder, seams, what="seams"))(images)
+        images = _finished(tp, manifest, folder, raw if denoised else tp.images(values), denoised)
     target = Path(out) if out is not None else folder
     new = dict(manifest)
     new["relight"] = {"scales": dict(zip(names, map(float, s))), "from": str(folder),
                       "solved": solved,  # False: a sum of the stored per-emitter solutions
+                      # "scaled": the folder's lightmaps x c; "finished": denoised, dilated, stitched
+                      "images": "scaled" if scaled else "finished",
                       "iterations": len(res), "residuals": [float(f"{x:.4g}") for x in res],
                       "seconds": round(time.perf_counter() - t0, 4)}
     if warm is not None:
@@ -149,6 +145,48 @@ def relight(folder, scales: dict[str, float], out=None) -> dict:
         new["relight"]["seconds"] = round(time.perf_counter() - t0, 4)
         write_json(stage / "manifest.json", new)
     return new
+
+
+def _uniform_ratio(s, now) -> float | None:
+    """c where the new strengths ``s`` (E,) are c times those the folder's images hold, ``now``
+    (E,), else None. Then the new lightmaps are the folder's times c: the light is linear in
+    the strengths and every step after the solve keeps a common factor (the denoiser is
+    scale-equivariant to ~1e-6, `tests/test_denoise.py`; dilation copies; the seam stitch is a
+    linear least squares whose clip at 0 commutes with c >= 0), so no denoiser runs."""
+    import numpy as np
+
+    if len(s) == 0 or not np.all(now > 0):
+        return None
+    r = s / now
+    return float(r[0]) if np.all(r == r[0]) else None
+
+
+def _scaled(image, c: float):
+    """(H,W,3) float32 image x c; c = 1 returns it unchanged (bit for bit)."""
+    import numpy as np
+
+    return image if c == 1.0 else (image.astype(np.float64) * c).astype(np.float32)
+
+
+def _finished(tp, manifest: dict, folder: Path, images: list, denoised: bool) -> list:
+    """The final lightmaps from relit dilated images (H,W,3) float32 per atlas, as the bake
+    finishes its own: denoised (when the bake was), the dilation guarantee, the seam stitch."""
+    from .manifest import resolve_inside
+    from .post import guarantee_image  # the bake's dilation guarantee (pipeline.finish)
+
+    if denoised:
+        from .denoise import denoise_atlas
+
+        images = [denoise_atlas(img, tp.valid_mask(i), None, tp.dilate) for i, img in enumerate(images)]
+    images = [guarantee_image(img, tp.texel_pixel[tp.texel_atlas == i],
+                              tp.texel_pixel[(tp.texel_atlas == i) & tp.texel_valid], tp.dilate)
+              for i, img in enumerate(images)]
+    seams = (manifest.get("seams") or {}).get("file")
+    if seams:  # the bake's seam stitch, on the same seams (seams.Stitch)
+        from .seams import Stitch
+
+        images = Stitch.load(resolve_inside(folder, seams, what="seams"))(images)
+    return images
 
 
 def _run(args) -> int:

@@ -270,6 +270,54 @@ def test_relight_double_and_zero(tmp_path, monkeypatch):
     assert np.array_equal(read_exr(out / "lightmap_00.exr"), base)
 
 
+def test_relight_by_one_factor_scales_the_finished_lightmaps(tmp_path, monkeypatch):
+    """Every strength times one factor c: the relit lightmaps are the folder's own times c
+    (no denoiser runs: it raises here), and they equal what denoising, dilating and stitching
+    the relit texels gives (the finishing's scale-equivariance), to float rounding; a chain of
+    relights scales from what the folder holds. A half-float bake is finished again (its
+    rounded EXR is not scaled). Mutations caught: scaling by s instead of s / now (the chain
+    gives 4x), skipping the fast path's ratio check (A=2, B=1 would come out 2x everywhere)."""
+    import baker.denoise as D
+    from baker.io import read_exr
+    from baker.relight import _finished
+    from baker.integrators.radiosity import Transport
+
+    sc = two_lights()
+    out = tmp_path / "bake"
+    baker.bake(sc, out=out, method="radiosity", samples=16, bounces=3, texels_per_unit=12)
+    base = read_exr(out / "lightmap_00.exr")
+
+    def no_denoise(*a, **kw):
+        raise AssertionError("relight by one factor ran the denoiser")
+
+    monkeypatch.setattr(D, "denoise_atlas", no_denoise)
+    m = relight(out, {"A": 3.0, "B": 3.0}, out=tmp_path / "x3")
+    monkeypatch.undo()
+    assert m["relight"]["images"] == "scaled"
+    x3 = read_exr(tmp_path / "x3" / "lightmap_00.exr")
+    assert np.allclose(x3, 3.0 * base, rtol=1e-6, atol=0)
+    # what the long way gives: the relit texels denoised, dilated, stitched
+    tp = Transport.load(out / "transport.npz", form_factors=False)
+    manifest = json.loads((out / "manifest.json").read_text())
+    values, _ = tp.relit_values(np.array([3.0, 3.0]))
+    ref = _finished(tp, manifest, out, tp.images(values), True)[0]
+    assert np.abs(x3 - ref).max() <= 1e-5 * np.abs(ref).max()
+    # a chain: x3, then A=6 B=6 (x2 of what the folder holds), then A=6 B=3 (not one factor)
+    m = relight(tmp_path / "x3", {"A": 6.0, "B": 6.0}, out=tmp_path / "x6")
+    assert m["relight"]["images"] == "scaled"
+    assert np.allclose(read_exr(tmp_path / "x6" / "lightmap_00.exr"), 6.0 * base, rtol=1e-6)
+    m = relight(tmp_path / "x6", {"B": 3.0}, out=tmp_path / "mixed")
+    assert m["relight"]["images"] == "finished" and m["relight"]["scales"] == {"A": 6.0, "B": 3.0}
+    mixed = read_exr(tmp_path / "mixed" / "lightmap_00.exr")
+    ref = _finished(tp, manifest, out, tp.images(tp.relit_values(np.array([6.0, 3.0]))[0]), True)[0]
+    assert np.array_equal(mixed, ref)
+    # half floats: finished again, not scaled from the rounded file
+    half = tmp_path / "half"
+    baker.bake(sc, out=half, method="radiosity", samples=16, bounces=3, texels_per_unit=12, exr_half=True)
+    m = relight(half, {"A": 2.0, "B": 2.0}, out=tmp_path / "half2")
+    assert m["relight"]["images"] == "finished"
+
+
 def test_relight_cli_and_errors(tmp_path):
     from baker.cli import main
 

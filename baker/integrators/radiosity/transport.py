@@ -55,8 +55,9 @@ class Transport:
                    version 1 file)
     emitter_values: (E,N,3) float32 each emitter's solved texel values alone, or None (one
                    emitter: ``values`` is its; or a version 1 file)
-    F, G and D are None when loaded with ``form_factors=False`` from a file that does not
-    need them (`relit_values` sums the stored solutions).
+    F, G, D, albedo, area, source_patch and source_area are None when loaded with
+    ``form_factors=False`` from a file that does not need them (`relit_values` sums the
+    stored solutions).
     """
 
     F: object  # scipy.sparse.csr_matrix (None: see below)
@@ -208,7 +209,7 @@ class Transport:
 
     @classmethod
     def load(cls, path, form_factors: bool = True) -> "Transport":
-        """Read transport.npz. ``form_factors=False``: leave F, G and D unread (None) where
+        """Read transport.npz. ``form_factors=False``: leave F, G, D and the patches unread (None) where
         the file's stored solutions make any relighting a sum (F is 95 % of the file)."""
         try:
             with np.load(path, allow_pickle=False) as z:
@@ -231,15 +232,20 @@ class Transport:
         each = z["emitter_values"] if "emitter_values" in z.files else None
         by_sum = values is not None and (len(names) <= 1 or each is not None)
         D = z["D"] if form_factors or not by_sum else None
-        if form_factors or not by_sum:
+        whole = form_factors or not by_sum
+        if whole:
             import scipy.sparse as sp
 
             F = sp.csr_matrix((z["F_data"], z["F_indices"], z["F_indptr"]), shape=tuple(z["F_shape"]))
             G = z["G"]
         else:
             F = G = None
-        return cls(F=F, albedo=z["albedo"], area=z["area"], D=D, G=G,
-                       source_patch=z["source_patch"], source_area=z["source_area"],
+
+        def part(key):  # the patches' arrays serve a solve only
+            return z[key] if whole else None
+
+        return cls(F=F, albedo=part("albedo"), area=part("area"), D=D, G=G,
+                       source_patch=part("source_patch"), source_area=part("source_area"),
                        texel_atlas=z["texel_atlas"], texel_pixel=z["texel_pixel"],
                        texel_valid=z["texel_valid"],
                        emitters=list(zip(names, kinds)),
