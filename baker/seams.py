@@ -254,25 +254,37 @@ def stitch(images: list[np.ndarray], baked: list[np.ndarray], s: SeamSamples,
         m = atlas_of == a
         f = flat[a]
         f[pix[m]] = x[m]
-        # each chart's light back to what it was, by one shift over its baked texels that no
-        # seam lookup reads (the seams keep their agreement)
-        lab = np.asarray(labels[a]).reshape(-1)
         w = (np.asarray(coverage[a], np.float64).reshape(-1) if coverage is not None
-             else np.ones(len(lab))) * np.asarray(baked[a]).reshape(-1)
-        changed = np.zeros(len(lab), bool)
-        changed[pix[m]] = True
-        d = (x[m] - x0[m]) * w[pix[m], None]
-        for c in np.unique(lab[pix[m]][w[pix[m]] > 0]):
-            if c <= 0:
-                continue
-            in_c = lab == c
-            rest = in_c & ~changed & (w > 0)
-            if not rest.any():  # a chart all seam: shift every baked texel (seams barely move)
-                rest = in_c & (w > 0)
-            delta = d[lab[pix[m]] == c].sum(axis=0)
-            f[rest] -= delta / w[rest].sum()
+             else np.ones(f.shape[0])) * np.asarray(baked[a]).reshape(-1)
+        _restore_chart_light(f, np.asarray(labels[a]).reshape(-1), w, pix[m], (x[m] - x0[m]) * w[pix[m], None])
         out[a] = f.reshape(out[a].shape).astype(np.float32)
     return out
+
+
+def _restore_chart_light(f: np.ndarray, lab: np.ndarray, w: np.ndarray, seam: np.ndarray, d: np.ndarray) -> None:
+    """Give each chart its light back after the stitch moved its seam texels, in place: one
+    shift over the chart's baked texels that no seam lookup reads (the seams keep their
+    agreement), or over all its baked texels where every one is on a seam.
+
+    f: (T,C) float64 atlas texels; lab: (T,) int chart labels (<= 0: none); w: (T,) float64
+    energy weights (0 off the baked texels); seam: (K,) int the texels the stitch solved;
+    d: (K,C) float64 their change times their weight. All charts at once (bincounts): a loop
+    over charts costs charts x atlas texels, minutes on a building of 10^4 charts."""
+    n = int(lab.max()) + 1 if lab.size else 1
+    lab_s = lab[seam]
+    ok = lab_s > 0
+    delta = np.stack([np.bincount(lab_s[ok], d[ok, c], minlength=n) for c in range(d.shape[1])], axis=1)
+    touched = np.zeros(n, bool)
+    touched[lab_s[ok & (w[seam] > 0)]] = True
+    changed = np.zeros(len(lab), bool)
+    changed[seam] = True
+    target = (lab > 0) & (w > 0)
+    rest = target & ~changed
+    rest_w = np.bincount(lab[rest], w[rest], minlength=n)
+    all_seam = rest_w <= 0  # a chart all seam: shift every baked texel (seams barely move)
+    use = np.flatnonzero(target & np.where(all_seam[np.maximum(lab, 0)], True, ~changed) & touched[np.maximum(lab, 0)])
+    denom = np.where(all_seam, np.bincount(lab[target], w[target], minlength=n), rest_w)
+    f[use] -= delta[lab[use]] / denom[lab[use], None]
 
 
 def chart_energy(images: list[np.ndarray], labels: list[np.ndarray], coverage: list[np.ndarray]) -> np.ndarray:
