@@ -45,19 +45,64 @@ import numpy as np
 from .errors import BakeError
 
 
+OIDN_MEMORY_MB = 1024
+"""OpenImageDenoise's scratch memory cap: above it the filter splits the atlas into overlapping
+tiles, so its memory stays about this (its own use is ~540 bytes per pixel: 1.5 GB on a
+1695^2 atlas, 905 MB under the cap at the same speed). Atlases up to ~1400^2 are not tiled."""
+
+_FILTER: dict = {}  # the one OIDN device and RTLightmap filter, made on first use
+
+
 def _oidn(image: np.ndarray) -> np.ndarray:
+    """(H,W,3) float32: OpenImageDenoise's RTLightmap filter (HDR, high quality) on ``image``."""
     try:
         import pyoidn
+        from pyoidn.device import Device
+        from pyoidn.filter import Filter
     except ImportError as e:  # pragma: no cover - a dependency of the package
         raise BakeError("OpenImageDenoise (pyoidn) is not installed", subject="denoise",
                         fix="pip install pyoidn, or bake with --no-denoise",
                         code="E-DENOISE") from e
+    color = np.ascontiguousarray(image, np.float32)
+    out = np.empty_like(color)
     try:
-        return pyoidn.denoise(np.ascontiguousarray(image, np.float32),
-                              filter_type=pyoidn.OIDN_FILTER_TYPE_RT_LIGHTMAP, quality="high")
+        if not _FILTER:
+            dev = Device()
+            dev.commit()
+            _check(dev)
+            _FILTER.update(device=dev, filter=Filter(dev, pyoidn.OIDN_FILTER_TYPE_RT_LIGHTMAP))
+            import atexit
+
+            atexit.register(_release)
+        dev, flt = _FILTER["device"], _FILTER["filter"]
+        flt.set_image("color", color, pyoidn.OIDN_FORMAT_FLOAT3)
+        flt.set_image("output", out, pyoidn.OIDN_FORMAT_FLOAT3)
+        flt.set_quality(pyoidn.OIDN_QUALITY_HIGH)
+        flt.set_int("maxMemoryMB", OIDN_MEMORY_MB)
+        flt.commit()
+        _check(dev)
+        flt.execute()
+        _check(dev)
     except (RuntimeError, ValueError) as e:
         raise BakeError(f"OpenImageDenoise failed: {e}", subject="denoise",
                         fix="bake with --no-denoise", code="E-DENOISE") from e
+    return out
+
+
+def _release() -> None:
+    """The filter, then its device (at exit)."""
+    flt, dev = _FILTER.pop("filter", None), _FILTER.pop("device", None)
+    if flt is not None:
+        flt.release()
+    if dev is not None:
+        dev.release()
+
+
+def _check(device) -> None:
+    """Raise RuntimeError with OpenImageDenoise's message if its last call failed."""
+    message = device.get_error()
+    if message:
+        raise RuntimeError(message)
 
 
 def describe() -> dict:

@@ -35,7 +35,9 @@ from .texels import scatter
 SUB = 4  # coverage supersampling: SUB x SUB points per texel
 CELLS = 4  # footprint visibility: CELLS x CELLS cells per texel footprint (`Texels.visible`)
 FULL_FOOTPRINT = (1 << CELLS * CELLS) - 1
-_BLOCK_PAIRS = 1 << 21  # candidate pairs per block
+# candidate pairs per block: the partly covered ones take 16 subsamples x 3 edges of float64
+# (~400 bytes a pair), so a block's scratch is ~100 MB whatever the atlas
+_BLOCK_PAIRS = 1 << 18
 _POPCOUNT16 = np.array([bin(i).count("1") for i in range(1 << 16)], np.uint8)
 
 
@@ -499,7 +501,24 @@ def _hemisphere_dirs(k: int) -> np.ndarray:
     return np.stack([r * np.cos(phi), r * np.sin(phi), np.sqrt(1 - r * r)], 1)
 
 
+LEAK_GUARD_TEXELS = 1 << 16
+"""Texels per pass of the leak guard: each texel's rays (8 tangent, 16 hemisphere, 25 footprint
+segments) and their hits take ~2.5 KB, so a pass's scratch is ~170 MB whatever the atlas. Each
+texel's verdict depends on its own rays only: the passes give what one would."""
+
+
 def leak_guard(scene, accel, texels: Texels, atlas=None) -> Texels:
+    """`guard_texels` over `LEAK_GUARD_TEXELS` texels at a time. Returns a new Texels."""
+    n = len(texels)
+    if n <= LEAK_GUARD_TEXELS:
+        return guard_texels(scene, accel, texels, atlas)
+    parts = [guard_texels(scene, accel, texels.take(slice(a, a + LEAK_GUARD_TEXELS)), atlas)
+             for a in range(0, n, LEAK_GUARD_TEXELS)]
+    return replace(texels, **{k: np.concatenate([getattr(t, k) for t in parts])
+                              for k in ("position", "moved", "valid", "visible")})
+
+
+def guard_texels(scene, accel, texels: Texels, atlas=None) -> Texels:
     """Move texel sample points out of geometry, or mark them invalid, and mark the visible
     part of each footprint.
 
