@@ -118,4 +118,15 @@ def load_manifest(out_dir: str | Path) -> dict:
         v = m.get(key)
         if v is not None:
             resolve_inside(out_dir, v, what=key)
+    directional = m.get("directional")
+    if directional is not None:  # a directional bake's atlases (baker.sh)
+        if not isinstance(directional, dict) or not isinstance(directional.get("atlases"), list):
+            raise _fail(path, "'directional' must be an object with a list 'atlases'")
+        for i, d in enumerate(directional["atlases"]):
+            names = (d.get("sh"), d.get("direction"), d.get("ambient"), d.get("directional")) \
+                if isinstance(d, dict) else None
+            if names is None or not isinstance(names[0], list):
+                raise _fail(path, f"directional atlas {i} is not an object with a list 'sh'")
+            for name in [*names[0], *names[1:]]:
+                resolve_inside(out_dir, name, what=f"directional atlas {i} file")
     return m

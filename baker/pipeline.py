@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
+import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -49,6 +50,7 @@ class BakeResult:
     raw: list = field(default_factory=list)  # denoised bakes: the (H,W,3) raw lightmaps, else []
     transport: object = None  # radiosity: the Transport saved as transport.npz (relighting)
     stitch: object = None  # seams.Stitch saved as seams.npz (relighting stitches with it), or None
+    extras: list = field(default_factory=list)  # per atlas: file name -> (H,W,3) float32 more atlases
 
     @property
     def stats(self) -> dict:
@@ -268,7 +270,20 @@ def post(source, out_dir: Path | None, ctx: Context, integrated: Integrated, den
             entry[enc] = f"lightmap_{entry['index']:02d}_{enc}.png"
     return BakeResult(out_dir, ctx.scene, ctx.atlas, lightmaps, manifest, ctx.texel_sets,
                       [a.film for a in atlases], variances=[a.variance for a in atlases],
-                      raw=denoised.raw, transport=integrated.transport, stitch=stitch)
+                      raw=denoised.raw, transport=integrated.transport, stitch=stitch,
+                      extras=extra_atlases(ctx, atlases))
+
+
+def extra_atlases(ctx: Context, atlases: list) -> list[dict]:
+    """Per atlas the integrator's extra atlases (`AtlasResult.extra`), each with the lightmap's
+    dilation guarantee (`post.guarantee`; not denoised, not stitched)."""
+    from .post import guarantee
+
+    out = []
+    for a, tx in zip(atlases, ctx.texel_sets):
+        extra = getattr(a, "extra", None) or {}
+        out.append({name: guarantee([img], [tx], ctx.cfg.dilate)[0] for name, img in extra.items()})
+    return out
 
 
 def scene_view(source, cfg: BakeSettings):
@@ -311,6 +326,18 @@ def finish(ctx: Context, lightmaps: list) -> tuple[list, dict | None]:
 SECONDS_PER_RAY = 8e-7  # one core, compiled kernels and Embree together (Cornell box, measured)
 
 
+def _resident_bytes() -> float:
+    """This process's resident memory now (bytes; 0 where the system does not say)."""
+    try:
+        with open("/proc/self/statm") as f:
+            return float(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
+    except (OSError, ValueError, IndexError, AttributeError):
+        import resource
+
+        peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss  # kB on Linux, bytes on macOS
+        return float(peak if sys.platform == "darwin" else peak * 1024)
+
+
 def _total_memory() -> float:
     try:
         return float(os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES"))
@@ -318,27 +345,56 @@ def _total_memory() -> float:
         return 8e9
 
 
+# the peak memory model of `preflight` (bytes), fitted to the measured peak RSS of the
+# 125k-triangle building (one 1695^2 atlas, 643k texels: 2.1 GB, in the denoise stage) and the
+# Cornell box (320 x 284, 67k texels: 0.64 GB)
+BAKE_FIXED = 234e6  # the tracer's working set: batches of paths in flight, compiled kernels
+BAKE_PER_TEXEL = 270  # texel records, films (direct and indirect too), sampler state
+BAKE_PER_PIXEL = 48  # every atlas's raw image and variance, held until the bake is written
+DENOISE_PER_PIXEL = 157  # the denoiser's blend and energy arrays over the atlas it works on
+OIDN_PER_PIXEL = 540  # OpenImageDenoise's own scratch, up to denoise.OIDN_MEMORY_MB
+
+
+def texel_estimate(atlas) -> int:
+    """Texels the rasteriser will make: per atlas, the charts' UV area in texels plus half their
+    triangles' perimeter (the border texels a chart's edge adds; shared edges count too, so this
+    is an upper estimate: +2 % on the Cornell box, +30 % on a building of thin parts)."""
+    uv = np.asarray(atlas.uvs, np.float64)
+    tri_atlas = np.asarray(atlas.tri_atlas)
+    total = 0.0
+    for i, (w, h) in enumerate(atlas.sizes):
+        q = uv[tri_atlas == i] * np.array([w, h], np.float64)
+        e1, e2 = q[:, 1] - q[:, 0], q[:, 2] - q[:, 0]
+        area = 0.5 * np.abs(e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]).sum()
+        perimeter = sum(np.hypot(*(q[:, (k + 1) % 3] - q[:, k]).T).sum() for k in range(3))
+        total += min(area + 0.5 * perimeter, w * h)
+    return int(total)
+
+
 def preflight(scene: Scene, atlas, cfg: BakeSettings) -> dict:
     """Estimate the bake's peak memory (bytes) and time (seconds) before any ray is traced;
     refuse (SettingsError E-MEMORY / E-TIME) above the limits, naming the setting to change.
 
-    Texels are bounded by the atlas area (covered texels are usually 50-80 % of it); per texel
-    the raster data, the film and the per-texel sample shifts; per path in flight ~1 KB."""
+    Memory: what the process holds now (the scene, its charts, Blender where loaded) plus the
+    larger of the bake stage's working set and the denoise stage's (the bake's texels and
+    images, and the denoiser's arrays and OpenImageDenoise's scratch over its largest atlas);
+    the texel and leak-guard stages work in fixed-size chunks and stay below both."""
     from .accel import default_threads
-    from .integrators.batches import PATHS_PER_BATCH
-    from .integrators.path import ALL_LIGHTS_MAX, DIMS_PER_VERTEX
+    from .denoise import OIDN_MEMORY_MB
+    from .integrators.path import ALL_LIGHTS_MAX
 
-    texels = float(sum(w * h for w, h in atlas.sizes))
-    dims = 2 + DIMS_PER_VERTEX * (min(cfg.max_bounces, 16) + 1)
+    texels = float(texel_estimate(atlas))
+    pixels = [float(w * h) for w, h in atlas.sizes]
     threads = cfg.threads or default_threads()
-    film = 56 * (3 if cfg.denoise else 1)  # a denoised bake keeps the direct and indirect parts too
-    per_texel = 96 + film + 8 * dims + 24  # raster, film, sampler shift, image
-    memory = (texels * per_texel + PATHS_PER_BATCH * 1024 * (threads + 1)
-              + scene.num_triangles * 400 + 64e6)
+    held = _resident_bytes() + BAKE_FIXED + BAKE_PER_TEXEL * texels + BAKE_PER_PIXEL * sum(pixels)
+    biggest = max(pixels, default=0.0)
+    denoise = (DENOISE_PER_PIXEL * biggest + min(OIDN_PER_PIXEL * biggest, OIDN_MEMORY_MB * 2 ** 20)
+               if cfg.denoise else 0.0)
+    memory = held + denoise
     depth = 1 + min(cfg.max_bounces, 1.75)  # vertices per path: Russian roulette keeps them few
     # a shadow ray and a bounce per vertex; the first vertex samples every light (up to 8)
     extra = max(0, min(len(scene.lights), ALL_LIGHTS_MAX) - 1)
-    rays = 0.73 * texels * cfg.samples * (2 * depth + extra)
+    rays = texels * cfg.samples * (2 * depth + extra)
     seconds = rays * SECONDS_PER_RAY / max(threads, 1)
     limit = cfg.max_memory if cfg.max_memory is not None else 0.8 * _total_memory()
     if memory > limit:
@@ -409,6 +465,9 @@ def write_outputs(result: BakeResult, source, lightmapped_blend: str | Path | No
                 write_exr(stage / a["variance"], var, compression=exr["compression"])
         for a, img in zip(m["atlases"], result.raw):
             write_exr(stage / a["raw"], img, **exr)
+        for extra in result.extras:
+            for name, img in extra.items():
+                write_exr(stage / name, img, **exr)
         save(result.scene, stage / "scene.npz")
         if result.stitch is not None:
             result.stitch.save(stage / m["seams"]["file"])

@@ -164,11 +164,13 @@ def layout_atlas(scene: Scene, layout: dict):
 @dataclasses.dataclass
 class Previous:
     """The bake a rebake starts from: per atlas its lightmap, raw lightmap and variance
-    ((H,W,3) float32, or None where the bake did not write one)."""
+    ((H,W,3) float32, or None where the bake did not write one), and its extra atlases (a
+    directional bake's, file name -> (H,W,3) float32; empty where it wrote none)."""
 
     lightmaps: list
     raw: list
     variances: list
+    extras: list = dataclasses.field(default_factory=list)
 
 
 def _previous(out_dir: Path, scene: Scene, atlas, selected: set[str]) -> Previous:
@@ -202,7 +204,16 @@ def _previous(out_dir: Path, scene: Scene, atlas, selected: set[str]) -> Previou
     def images(key):
         return [read_exr(resolve_inside(out_dir, a[key])) if a.get(key) else None for a in manifest["atlases"]]
 
-    return Previous(images("file"), images("raw"), images("variance"))
+    extras = [{} for _ in manifest["atlases"]]
+    for d in (manifest.get("directional") or {}).get("atlases", []):  # names checked by load_manifest
+        if _is_index(d.get("index"), len(extras)):
+            names = [*d["sh"], d["direction"], d["ambient"], d["directional"]]
+            extras[d["index"]] = {n: read_exr(resolve_inside(out_dir, n)) for n in names}
+    return Previous(images("file"), images("raw"), images("variance"), extras)
+
+
+def _is_index(i, n: int) -> bool:
+    return isinstance(i, int) and not isinstance(i, bool) and 0 <= i < n
 
 
 def _subset(tx, keep: np.ndarray):
@@ -329,4 +340,8 @@ def _merge_result(result, previous: Previous, full, ctx, denoised, sel_tri) -> N
             result.raw[i] = merge(result.raw[i], previous.raw[i], tx, sel_tri, cfg.dilate)
         if result.variances[i] is not None and previous.variances[i] is not None:
             result.variances[i] = merge(result.variances[i], previous.variances[i], tx, sel_tri, 0)
+        if i < len(result.extras):  # a directional bake's atlases: the others' texels kept too
+            old = previous.extras[i] if i < len(previous.extras) else {}
+            result.extras[i] = {name: guarantee([merge(img, old[name], tx, sel_tri, cfg.dilate)], [tx], cfg.dilate)[0]
+                                if name in old else img for name, img in result.extras[i].items()}
     result.texels = list(full.texel_sets)

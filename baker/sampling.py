@@ -115,12 +115,43 @@ class TexelSampler:
         self.dims = dims
         self.seed = int(seed)
         self.table = sobol_table(int(num_samples), int(dims), int(seed))
-        self.shift = hash_uniform(self.keys ^ np.int64(self.seed * 0x2545F491), 7, dims)
+        self.rows: np.ndarray | None = None  # the texels whose shifts this one holds (None: all)
+        self._shift: np.ndarray | None = None
+
+    @property
+    def shift(self) -> np.ndarray:
+        """(R, dims) float64 Cranley-Patterson shift of each texel this sampler holds (R = N,
+        or len(rows) for a `subset`), made on first use: N x dims x 8 bytes (1.1 KB a texel)
+        is more than the rest of a bake keeps per texel, so batches take subsets."""
+        if self._shift is None:
+            keys = self.keys if self.rows is None else self.keys[self.rows]
+            self._shift = hash_uniform(keys ^ np.int64(self.seed * 0x2545F491), 7, self.dims)
+        return self._shift
+
+    @shift.setter
+    def shift(self, value: np.ndarray) -> None:
+        self._shift = value
+
+    def subset(self, rows: np.ndarray) -> "TexelSampler":
+        """The same sampler for texels ``rows`` (sorted, unique (R,) int64) only: the same
+        numbers for them, its shifts made for those R texels alone. ``get`` and ``local``
+        still take texel indices of the whole set."""
+        out = object.__new__(TexelSampler)
+        out.keys, out.dims, out.seed, out.table = self.keys, self.dims, self.seed, self.table
+        out.rows = np.asarray(rows, np.int64)
+        out._shift = None if self._shift is None else self._shift[self.local(out.rows)]
+        return out
+
+    def local(self, texel: np.ndarray) -> np.ndarray:
+        """(M,) int64 row of ``shift`` for each of the texels ``texel`` (M,) (indices into keys)."""
+        if self.rows is None:
+            return texel
+        return np.searchsorted(self.rows, texel)
 
     def get(self, texel: np.ndarray, s: np.ndarray, d0: int, n: int) -> np.ndarray:
         """(M, n) uniforms for paths (texel[i], sample s[i]), dimensions d0 .. d0+n-1."""
         if d0 + n <= self.dims:
-            u = self.table[s, d0:d0 + n] + self.shift[texel, d0:d0 + n]
+            u = self.table[s, d0:d0 + n] + self.shift[self.local(texel), d0:d0 + n]
             u -= np.floor(u)
             return np.minimum(u, 1.0 - 2.0 ** -53)
         mix = self.keys[texel] * np.int64(1_000_003) + np.asarray(s, np.int64)

@@ -29,8 +29,10 @@ reference for an unbounded bake uses it too."""
 
 # denoised, the Cornell box is within 2.0 % RMSE of a converged Cycles bake at 128 paths (64 give
 # 2.5 %); 128 also has the least error^2 x time on the props floor and the room (96 and 64 paths:
-# props 2.35 / 2.86 %, room 4.1 / 4.9 %); radiosity gets 2.4 % at 64 rays
-DEFAULT_SAMPLES = {"path": 128, "radiosity": 64}
+# props 2.35 / 2.86 %, room 4.1 / 4.9 %); radiosity gets 2.4 % at 64 rays; the photon method is
+# the path tracer plus caustic photons (the same paths); light tracing: photons per texel, at
+# the path tracer's count (about 5x its noise power per sample on the Cornell box)
+DEFAULT_SAMPLES = {"path": 128, "radiosity": 64, "photon": 128, "light": 128}
 FALLBACK_SAMPLES = 64  # a method without an entry in DEFAULT_SAMPLES
 PATH_SAMPLES_MAX = 1 << 20
 ENCODINGS = ("rgbm", "logluv")  # == baker.encode.ENCODERS (tests/test_encode.py)
@@ -89,8 +91,10 @@ class Setting:
 
 SETTINGS: tuple[Setting, ...] = (
     Setting("method", str, "path",
-            "`path` (the path tracer) or `radiosity` (Monte Carlo form factors, see "
-            "[Radiosity](#radiosity-and-relighting); saves its transport for `baker relight`)",
+            "`path` (the path tracer), `radiosity` (Monte Carlo form factors, see "
+            "[Radiosity](#radiosity-and-relighting); saves its transport for `baker relight`), "
+            "`light` (light tracing into the lightmap) or `photon` (the path tracer plus a caustic "
+            "photon map for light through glass and off mirrors; see docs/light_tracing.md)",
             choices=integrators.names),  # the registered integrators, read when asked
     Setting("samples", int, None,
             "paths per texel (the maximum with `--adaptive-error`); radiosity: rays per texel",
@@ -148,6 +152,11 @@ SETTINGS: tuple[Setting, ...] = (
     Setting("patch_size", int, 0, "texel block side of a radiosity patch, 0: automatic",
             metavar="N", methods=("radiosity",)),
     Setting("threads", int, None, "ray-query threads", shown="all cores", metavar="N"),
+    Setting("scheduler", str, None,
+            "bake on a Dask cluster: `local:N` (N worker processes here, one thread each) or "
+            "`tcp://HOST:PORT` (a running `dask scheduler`); the same lightmap as a bake here, "
+            "bit for bit; needs `pip install 'baker[dist]'` (see docs/distributed.md)",
+            shown="none (threads here)", metavar="ADDRESS", methods=("path",)),
     Setting("max_memory", float, None,
             "refuse bakes estimated (before any ray) to need more memory", shown="80 % of RAM",
             metavar="GB", scale=1e9),
@@ -189,6 +198,12 @@ SETTINGS: tuple[Setting, ...] = (
             "extra 8-bit encodings of every lightmap, comma-separated: `rgbm` "
             "(`lightmap_00_rgbm.png`), `logluv` (`lightmap_00_logluv.png`); decoders and errors "
             "in docs/outputs.md", shown="none", metavar="LIST"),
+    Setting("directional", bool, False,
+            "directional lightmaps too: per texel the L1 spherical harmonics of the incident "
+            "radiance (`lightmap_00_sh0.exr` .. `_sh3.exr`) and, derived from them, the dominant "
+            "direction with ambient and directional colours (`_direction`, `_ambient`, "
+            "`_directional.exr`), for normal-mapped shading; raw, not denoised; convention and "
+            "shader formulas in docs/directional.md", methods=("path",)),
     Setting("allow_external_files", bool, False,
             "let a `.blend` read images from outside its own folder (refused by default: a "
             "`.blend` is untrusted input; packed images and Blender's bundled data files always "
@@ -295,6 +310,13 @@ class BakeSettings:
         if self.light_selection not in strategies:
             bad("light_selection", f"unknown light selection {self.light_selection!r}",
                 f"use one of {', '.join(strategies)}", "E-SETTINGS")
+        if self.directional and self.integrator != "path":
+            bad("directional", f"directional lightmaps come from the path tracer, not {self.integrator!r}",
+                "use --method path (and --pass light) with --directional", "E-SETTINGS")
+        if self.scheduler is not None:
+            from .distributed.check import check_scheduler  # imports no Dask
+
+            check_scheduler(self.scheduler, self.integrator)
         if self.method not in integrators.names():
             bad("method", f"unknown method {self.method!r}",
                 f"use {' or '.join(integrators.names())}", "E-METHOD")

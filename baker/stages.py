@@ -103,12 +103,15 @@ class AtlasResult:
     film:     the film of the atlas's valid texels, in their order (film.Film or alike)
     denoise:  () -> (H,W,3) float32, the denoised image: the integrator picks the filter and
               its inputs (the path tracer denoises its direct and indirect parts apart)
+    extra:    more atlases of the same texels to write beside it, file name -> (H,W,3) float32
+              (a directional bake's SH, `baker.sh`); the integrator's manifest names them
     """
 
     image: object
     variance: object
     film: object
     denoise: Callable[[], object]
+    extra: dict = field(default_factory=dict)
 
 
 @dataclass

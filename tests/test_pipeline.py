@@ -218,6 +218,34 @@ def test_preflight_refuses_what_would_not_fit(tmp_path):
     assert 0.5 < stats["rays"] / stats["estimate"]["rays"] < 2  # the estimate is in the right range
 
 
+def test_preflight_memory_is_within_a_quarter_of_the_peak():
+    """The pre-flight memory estimate against the peak resident memory of the same bake, in a
+    fresh process: within 20 % (the issue asks 25 %; measured -1 %) on an atlas of 0.76 Mpx
+    (600k texels), where the bake's and the denoiser's terms are most of the peak. The process
+    first bakes a tiny atlas (the compiled kernels load, or compile once per install: ~0.6 GB
+    of compiler memory the estimate leaves out), then resets its peak (Linux's clear_refs).
+    Mutation caught: OpenImageDenoise's scratch left out (ratio 0.74). (The old estimate, by
+    atlas area at 1.4 KB a pixel, read 2.04x the peak on the 125k-triangle building and
+    refused a 1M-triangle city at 29 GB that peaks at 4 GB: docs/benchmarks.md.)"""
+    import os
+    import subprocess
+    import sys
+
+    import numba
+
+    code = ("import baker, json, re\n"
+            f"baker.bake({str(CORNELL_OBJ)!r}, write=False, samples=1, texels_per_unit=10)\n"
+            "open('/proc/self/clear_refs', 'w').write('5')\n"
+            f"r = baker.bake({str(CORNELL_OBJ)!r}, write=False, samples=1, texels_per_unit=150)\n"
+            "hwm = int(re.search(r'VmHWM:\\s+(\\d+)', open('/proc/self/status').read()).group(1))\n"
+            "print(json.dumps([r.stats['estimate']['memory_bytes'], hwm * 1024]))")
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(numba.config.CACHE_DIR))  # this session's kernels
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
+                         timeout=600, env=env)
+    estimate, peak = json.loads(out.stdout.strip().splitlines()[-1])
+    assert 0.8 < estimate / peak < 1.2, (estimate / 2 ** 20, peak / 2 ** 20)
+
+
 def test_killed_write_is_recovered(tmp_path):
     """A process killed between moving the old output aside and moving the new one in leaves
     ``.o.old-PID``; the next bake puts it back before anything else (and tidies staging)."""

@@ -13,6 +13,8 @@ REGISTRY: dict[str, object] = {
     "path": "baker.integrators.path_bake:PathBake",
     "radiosity": "baker.integrators.radiosity_bake:RadiosityBake",
     "ao": "baker.integrators.ao_bake:AOBake",  # --pass ao
+    "light": "baker.integrators.light_bake:LightBake",  # light tracing (docs/light_tracing.md)
+    "photon": "baker.integrators.photon_bake:PhotonBake",  # path tracing + caustic photons
 }
 
 

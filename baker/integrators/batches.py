@@ -4,6 +4,13 @@ to the film in order so that the result does not depend on the thread count; ada
 by a pilot round; cancel between batches. The estimator (``integ.trace``) is the numpy
 `path.PathIntegrator` or the compiled `fast_path.FastPathIntegrator`: this module only decides
 which paths run where.
+
+An integrator with a ``farm`` (a `baker.distributed.farm.Farm`, ``--scheduler``) sends each
+round's batches, in chunks of whole batches, to a Dask cluster instead of the thread pool
+(when ``points`` says which texels it samples: a `path_bake.TexelPoints`). A worker runs a
+chunk's batches as `_paths` here does and returns their film, which is added row for row: each
+texel's samples of a round lie in one batch and a texel's film row is zero before its round,
+so the sums are the local ones bit for bit, whatever the chunking or the order chunks finish.
 """
 
 from __future__ import annotations
@@ -63,17 +70,34 @@ def render(integ, num_texels: int, keys: np.ndarray, points: Callable, settings,
     return film
 
 
+def batch_texels(n: int) -> int:
+    """Texels per batch in a round of n samples each (every sample of a texel in one batch)."""
+    return max(1, PATHS_PER_BATCH // max(n, 1))
+
+
+def _paths(integ, tex, s0, n, sampler, points, settings, split):
+    """One batch: samples s0 .. s0+n-1 of texels ``tex`` (B,) -> texel (B*n,) int64, each
+    path's estimate (B*n, 3 or more) and, for a split film, its direct part (B*n, 3) (else None).
+    The local thread pool and the Dask workers (`baker.distributed.worker`) both run it."""
+    sampler = sampler.subset(tex)  # the batch's texels' shifts only (`TexelSampler.shift`)
+    texel = np.repeat(tex, n)
+    s = np.tile(np.arange(s0, s0 + n), len(tex))
+    jitter = sampler.get(texel, s, 0, 2)
+    direct = np.empty((len(texel), 3)) if split else None
+    return texel, integ.trace(points(texel, jitter), sampler, texel, s, settings, direct), direct
+
+
 def _round(integ, film, texels, s0, n, sampler, points, settings, progress, cancel):
     """Samples s0 .. s0+n-1 of ``texels`` (M,) into ``film``."""
-    per_batch = max(1, PATHS_PER_BATCH // max(n, 1))  # texels per batch, all their samples
+    per_batch = batch_texels(n)  # texels per batch, all their samples
+    farm = getattr(integ, "farm", None)
+    if farm is not None and farm.serves(points):
+        farm.round(integ, film, texels, s0, n, sampler, points, settings, progress, cancel, per_batch)
+        return
 
     def run(start):
-        tex = texels[start:start + per_batch]
-        texel = np.repeat(tex, n)
-        s = np.tile(np.arange(s0, s0 + n), len(tex))
-        jitter = sampler.get(texel, s, 0, 2)
-        direct = np.empty((len(texel), 3)) if film.direct is not None else None
-        return texel, integ.trace(points(texel, jitter), sampler, texel, s, settings, direct), direct
+        return _paths(integ, texels[start:start + per_batch], s0, n, sampler, points, settings,
+                      film.direct is not None)
 
     # batches run concurrently (Embree and the compiled kernels release the GIL) but are
     # added to the film in order, so the result does not depend on the thread count

@@ -30,6 +30,20 @@ bounce uv, roulette):
    ``occluded`` for guided rays, then `guide.guide_mix`: the mixture's density);
    `bounce_resolve` adds world / emission found (MIS), moves the path to the hit, multiplies
    the albedo or keeps the material, plays Russian roulette.
+
+Directional bakes (`PathSettings.directional`) also estimate, per path, the L1 SH of the
+incident radiance at the texel (`baker.sh`): L_lm = integral of L(w) Y_lm(w) dw over the
+hemisphere above it. A path's estimate of the texel's E/pi is a sum of terms
+f = (cos0 / pi) L(w0) W / p(w0) (MIS and roulette in W), each through the first segment
+w0 that found it -- a shadow ray of the texel's own next-event estimation, or the first
+bounce for everything after it (an emitter or the world the bounce hits, and all deeper
+vertices). So f * pi Y_lm(w0) / cos0 = L(w0) Y_lm(w0) W / p(w0) is an unbiased estimate of
+L_lm, term by term (`sh_weights`; cos0 = n . w0 with the texel's shading normal, > 0 for
+every term). Since Y_1m(w) = C1 w_m, n . (L_11, L_1-1, L_10) / (pi C1) = f: the band-1
+estimate gives back the plain lightmap's, sample by sample.
+Directly sampled light is MIS-weighted against the cosine bounce, which keeps pi/cos0 bounded
+near the horizon; the indirect light's 1/cos0 makes the second moment grow as log(samples)
+(the variance is finite at any sample count, but only just).
 """
 
 from __future__ import annotations
@@ -50,6 +64,7 @@ from ..sampling import PI, TexelSampler, concentric_disk, local_to_world, power_
 from ..scene import Scene
 from ..materials import bsdf_eval, bsdf_sample
 from ..sampling import onb
+from ..sh import C1, Y00
 from ..shading import SurfaceTable, albedo_at, alpha_at, hit_normals, surface_table
 from .path import DIMS_PER_VERTEX, PathIntegrator, PathSettings, SurfacePoints
 
@@ -111,13 +126,16 @@ def vertices_of(pts: SurfacePoints) -> Vertices:
 class ShadowRays(NamedTuple):
     """Rows of shadow rays (`nee_rays`): (R,3) float32 origins, (R,3) float32 directions,
     (R,) float32 lengths, (R,3) float64 contributions if unblocked, (R,) int64 the row of
-    the path each belongs to."""
+    the path each belongs to, (R,3) float64 the direction the light or world was sampled in
+    (``dirs`` is re-aimed from the offset origin; a directional bake's SH weigh by this one,
+    whose cosine the contribution holds)."""
 
     org: np.ndarray
     dirs: np.ndarray
     tmax: np.ndarray
     contrib: np.ndarray
     src: np.ndarray
+    wi: np.ndarray
 
 
 class Bounces(NamedTuple):
@@ -178,7 +196,7 @@ def _nee_rays(v, u, a_all, extent, alpha_v, has_lights, lt, et, st, sr, ls, le, 
     A vertex with a material (v.mat >= 0) weighs each sample by its BSDF (`bsdf_eval`) and
     its MIS weight by the BSDF's density; fc, tmp: (3,) work."""
     P, Ns, Ng = v.P, v.Ns, v.Ng
-    org, dirs, tmax, contrib, src = sr.org, sr.dirs, sr.tmax, sr.contrib, sr.src
+    org, dirs, tmax, contrib, src, wi = sr.org, sr.dirs, sr.tmax, sr.contrib, sr.src, sr.wi
     lf = lt.f
     m = P.shape[0]
     k = 0
@@ -248,6 +266,7 @@ def _nee_rays(v, u, a_all, extent, alpha_v, has_lights, lt, et, st, sr, ls, le, 
                     w = power_weight(pdf, pb) / pdf
                     val0, val1, val2 = le[0] * fc[0] * w, le[1] * fc[1] * w, le[2] * fc[2] * w
             side = 1.0 if gx * wx + gy * wy + gz * wz >= 0.0 else -1.0
+            wi[k, 0], wi[k, 1], wi[k, 2] = wx, wy, wz  # row k's, if it is kept below
             ox, oy, oz = px + gx * side * eps, py + gy * side * eps, pz + gz * side * eps
             ox, oy, oz = np.float32(ox), np.float32(oy), np.float32(oz)
             if math.isfinite(dist):
@@ -288,6 +307,48 @@ def nee_add(radiance, beta, alive, contrib, blocked, src, count):
             a = alive[src[k]]
             for c in range(3):
                 radiance[a, c] += beta[a, c] * contrib[k, c]
+
+
+@njit(**JIT)
+def sh_weights(dirs, Ns, rows, out):
+    """out[k, l] = pi Y_l(w) / (n . w) for w = dirs[k] from the vertex with shading normal
+    Ns[rows[k]] (`baker.sh` ACN order: Y00, Y1-1 ~ y, Y10 ~ z, Y11 ~ x; 0 where n . w <= 0):
+    the factor turning a term of the texel's E/pi estimate found through w into its L1 SH."""
+    for k in range(dirs.shape[0]):
+        i = rows[k]
+        wx, wy, wz = float(dirs[k, 0]), float(dirs[k, 1]), float(dirs[k, 2])
+        cos = Ns[i, 0] * wx + Ns[i, 1] * wy + Ns[i, 2] * wz
+        if not cos > 0.0:
+            for j in range(4):
+                out[k, j] = 0.0
+            continue
+        f = PI / cos
+        out[k, 0] = f * Y00
+        out[k, 1] = f * C1 * wy
+        out[k, 2] = f * C1 * wz
+        out[k, 3] = f * C1 * wx
+
+
+@njit(**JIT)
+def nee_add_sh(sh, beta, alive, contrib, blocked, src, weight, count):
+    """sh[alive[src[k]], 3 l + c] += beta x contrib[k, c] x weight[k, l] where shadow ray k
+    (< count) is clear: `nee_add`'s terms, each through its own shadow ray (`sh_weights`)."""
+    for k in range(count):
+        if not blocked[k]:
+            a = alive[src[k]]
+            for j in range(4):
+                for c in range(3):
+                    sh[a, 3 * j + c] += beta[a, c] * contrib[k, c] * weight[k, j]
+
+
+@njit(**JIT)
+def add_sh(sh, radiance, before, weight):
+    """sh[a, 3 l + c] += (radiance - before)[a, c] x weight[a, l]: what each path found after
+    its first vertex's next-event estimates, all through its first bounce (`sh_weights`)."""
+    for a in range(sh.shape[0]):
+        for j in range(4):
+            for c in range(3):
+                sh[a, 3 * j + c] += (radiance[a, c] - before[a, c]) * weight[a, j]
 
 
 @njit(**JIT)
@@ -507,19 +568,24 @@ class FastPathIntegrator(PathIntegrator):
         self._nee(v, uu, np.ones(m), PathState(out, np.ones((m, 3)), np.ones(m)), np.arange(m), every_light)
         return out
 
-    def _nee(self, v: Vertices, u, alpha, paths: PathState, alive, every_light=0) -> None:
+    def _nee(self, v: Vertices, u, alpha, paths: PathState, alive, every_light=0, sh=None) -> None:
         """Next-event estimation at the vertices v (n) of paths alive (n,): the light and world
         samples of `nee_rays` (u[:, 0:5], MIS shares alpha (n,); every_light: that many lights
         each sampled too), their shadow rays, radiance[alive] += beta[alive] x the unblocked
-        contributions."""
+        contributions; sh (m,12), if given, gets their L1 SH too (`nee_add_sh`)."""
         n = len(v.P)
         rows = (2 + every_light) * n
         sr = ShadowRays(np.empty((rows, 3), np.float32), np.empty((rows, 3), np.float32),
-                        np.empty(rows, np.float32), np.empty((rows, 3)), np.empty(rows, np.int64))
+                        np.empty(rows, np.float32), np.empty((rows, 3)), np.empty(rows, np.int64),
+                        np.empty((rows, 3)))
         tb = self.tables
         k = nee_rays(v, u, every_light, tb.extent, alpha, not self.lights.empty, tb.lights, tb.env, tb.surf, sr)
         blocked = self._occluded(sr, k)
         nee_add(paths.radiance, paths.beta, alive, sr.contrib, blocked, sr.src, k)
+        if sh is not None:
+            w = np.empty((k, 4))
+            sh_weights(sr.wi[:k], v.Ns, sr.src[:k], w)
+            nee_add_sh(sh, paths.beta, alive, sr.contrib, blocked, sr.src, w, k)
 
     def _occluded(self, sr: ShadowRays, k: int) -> np.ndarray:
         """(k,) bool: shadow ray j < k is blocked. Partly transparent surfaces (alpha) let
@@ -601,7 +667,7 @@ class FastPathIntegrator(PathIntegrator):
         if d0 + n > sampler.dims:
             return np.ascontiguousarray(sampler.get(texel, s, d0, n))
         out = np.empty((len(texel), n))
-        sobol_rotated(sampler.table, sampler.shift, texel, s, d0, n, out)
+        sobol_rotated(sampler.table, sampler.shift, sampler.local(texel), s, d0, n, out)
         return out
 
     def trace(self, pts: SurfacePoints, sampler: TexelSampler, texel: np.ndarray, s: np.ndarray,
@@ -627,6 +693,10 @@ class FastPathIntegrator(PathIntegrator):
         n_all = self.all_lights()
         if direct_out is not None:
             direct_out[:] = 0.0
+        # directional: the SH (m,12), the radiance after the first vertex's next-event
+        # estimates, and each path's first-bounce weights (`sh_weights`; 0 until it bounces)
+        sh = np.zeros((m, 12)) if settings.directional else None
+        sh_before, sh_w0 = None, np.zeros((m, 4)) if settings.directional else None
         for depth in range(settings.bounces + 1):
             if depth == 1 and direct_out is not None:
                 direct_out[:] = paths.radiance
@@ -635,7 +705,9 @@ class FastPathIntegrator(PathIntegrator):
             alpha = g.alpha[obj] if guided else ones[:n]
             u = self._uniforms(sampler, texel[alive], s[alive], self._vertex_dim(depth))
             if has_lights or tb.env.mode:
-                self._nee(v, u, alpha, paths, alive, n_all if depth == 0 else 0)
+                self._nee(v, u, alpha, paths, alive, n_all if depth == 0 else 0, sh if depth == 0 else None)
+            if sh is not None and depth == 0:
+                sh_before = paths.radiance.copy()
             last = depth == settings.bounces
             if last and tb.env.mode == 0 and not has_emissive:
                 break
@@ -646,6 +718,8 @@ class FastPathIntegrator(PathIntegrator):
                 b = Bounces.empty(n, ones[:n])
                 bounce_rays(v, u, tb.extent, b, tb.surf.mat_par)
                 hit = self._intersect(b, texel[alive], s[alive], depth)
+            if sh is not None and depth == 0:
+                sh_weights(b.dirs, v.Ns, alive, sh_w0)  # depth 0: alive is every path, in order
             kept = np.empty(n, np.int64)
             nxt = Vertices.empty(n)
             c = bounce_resolve(alive, u, b, hit, paths, v, nxt, kept, depth, settings.rr_depth, last,
@@ -659,7 +733,11 @@ class FastPathIntegrator(PathIntegrator):
                 obj = g.tri_object[hit.tri[k]]
         if direct_out is not None and depth == 0:
             direct_out[:] = paths.radiance
-        return paths.radiance
+        if sh is None:
+            return paths.radiance
+        if sh_before is not None:
+            add_sh(sh, paths.radiance, sh_before, sh_w0)
+        return np.concatenate([paths.radiance, sh], axis=1)
 
     def _guided_bounce(self, g, v: Vertices, obj, u, ug) -> tuple[Bounces, Hits]:
         """Bounces drawn from the guide's mixture (`guide.guide_bounce`): cosine rays are

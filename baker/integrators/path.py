@@ -34,6 +34,7 @@ from ..sampling import TexelSampler, power_heuristic, sample_cosine_hemisphere, 
 from ..scene import Scene
 from ..settings import MAX_BOUNCES
 from ..shading import Albedo, shading_normal
+from ..sh import estimator_weights
 
 DIMS_PER_VERTEX = 8  # light select, light uv (2), world uv (2), bounce uv (2), roulette
 TABLE_VERTICES = 17  # vertices whose dimensions come from the Sobol table (deeper: hashed)
@@ -44,7 +45,9 @@ ALL_LIGHTS_MAX = 8  # up to this many analytic lights are each sampled at every 
 class PathSettings:
     """samples: paths per texel (the maximum when adaptive); adaptive_error: stop a texel once
     the standard error of its luminance is below this fraction of its mean (None: off);
-    min_samples: paths every texel gets before adaptive sampling judges it."""
+    min_samples: paths every texel gets before adaptive sampling judges it; directional: each
+    path also brings the L1 SH of the incident radiance it found (`baker.sh`, the estimator in
+    `fast_path`'s docstring): its estimate is (M, 3 + 12)."""
 
     samples: int = 64
     bounces: int = MAX_BOUNCES  # the path length cap (0: direct light only)
@@ -52,6 +55,7 @@ class PathSettings:
     rr_depth: int = 3
     adaptive_error: float | None = None
     min_samples: int = 16
+    directional: bool = False
 
 
 @dataclass
@@ -128,13 +132,20 @@ class PathIntegrator:
         self._count(len(ok))
         return ~blocked & (tmax > 0)
 
-    def direct(self, pts: SurfacePoints, u: np.ndarray, every_light: int = 0) -> np.ndarray:
+    def direct(self, pts: SurfacePoints, u: np.ndarray, every_light: int = 0,
+               sh_out: np.ndarray | None = None) -> np.ndarray:
         """(M,3) NEE estimate of the texel quantity (1/pi) * integral L_i cos: one light
         sample (u[:, 0:3]) and one world sample (u[:, 3:5]), MIS-weighted against the bounce.
         every_light > 0: the first that many (analytic) lights are each sampled too, at
         `lights_compiled.light_uv` of u[:, 1:3]; the selected sample then counts only where it chose
-        an emissive triangle."""
+        an emissive triangle. sh_out (M,12), if given, gets each sample's L1 SH added
+        (`baker.sh.estimator_weights` of its direction; coefficient-major, RGB minor)."""
         from ..sampling import R2_X, R2_Y
+
+        def add_sh(rows, term, wi):
+            if sh_out is not None:
+                w = estimator_weights(wi, pts.normal[rows])
+                sh_out[rows] += (w[:, :, None] * term[:, None, :]).reshape(len(rows), 12)
 
         out = np.zeros((len(u), 3))
         if not len(u):
@@ -156,7 +167,9 @@ class PathIntegrator:
                     vis = self._visible(pts, ok, ls.wi[ok], ls.dist[ok])
                     c = cos[ok] / np.pi
                     mis = np.where(ls.hittable[ok], power_heuristic(ls.pdf[ok], c), 1.0)
-                    out[ok] += ls.weight[ok] * (vis * c * mis)[:, None]
+                    term = ls.weight[ok] * (vis * c * mis)[:, None]
+                    out[ok] += term
+                    add_sh(ok, term, ls.wi[ok])
         if not self.env.black:
             wi, pdf = self.env.sample(u[:, 3:5])
             cos = np.einsum("ij,ij->i", pts.normal, wi)
@@ -165,7 +178,9 @@ class PathIntegrator:
                 vis = self._visible(pts, ok, wi[ok], np.full(ok.size, np.inf))
                 c = cos[ok] / np.pi
                 w = power_heuristic(pdf[ok], c) * vis * c / pdf[ok]
-                out[ok] += self.env.eval(wi[ok]) * w[:, None]
+                term = self.env.eval(wi[ok]) * w[:, None]
+                out[ok] += term
+                add_sh(ok, term, wi[ok])
         return out
 
     def trace(self, pts: SurfacePoints, sampler: TexelSampler, texel: np.ndarray, s: np.ndarray,
@@ -174,6 +189,8 @@ class PathIntegrator:
         direct_out (M,3), if given, receives each estimate's direct part: what the path found
         at its first vertex (next-event estimates, and what the first bounce hit)."""
         m = len(texel)
+        sh = np.zeros((m, 12)) if settings.directional else None  # see fast_path's docstring
+        sh_before, sh_w0 = None, None
         radiance = np.zeros((m, 3))
         beta = np.ones((m, 3))
         alive = np.arange(m)
@@ -186,10 +203,15 @@ class PathIntegrator:
             if depth == 1 and direct_out is not None:
                 direct_out[:] = radiance
             u = sampler.get(texel[alive], s[alive], self._vertex_dim(depth), DIMS_PER_VERTEX)
-            radiance[alive] += beta[alive] * self.direct(p, u[:, :5], n_all if depth == 0 else 0)
+            radiance[alive] += beta[alive] * self.direct(p, u[:, :5], n_all if depth == 0 else 0,
+                                                         sh if depth == 0 else None)
+            if sh is not None and depth == 0:
+                sh_before = radiance.copy()
             if self.env.black and not emissive_scene and depth == settings.bounces:
                 break
             wi = to_world(sample_cosine_hemisphere(u[:, 5:7]), p.normal)
+            if sh is not None and depth == 0:
+                sh_w0 = estimator_weights(wi, p.normal)  # everything found after it came through wi
             pdf_bsdf = np.maximum(np.einsum("ij,ij->i", wi, p.normal), 0.0) / np.pi
             above = np.einsum("ij,ij->i", wi, p.geo_normal) > 0
             org = self.accel.offset_origins(p.position, p.geo_normal, wi)
@@ -231,7 +253,11 @@ class PathIntegrator:
             p = SurfacePoints(hit, ns, ng)
         if direct_out is not None and depth == 0:
             direct_out[:] = radiance
-        return radiance
+        if sh is None:
+            return radiance
+        if sh_w0 is not None:
+            sh += (sh_w0[:, :, None] * (radiance - sh_before)[:, None, :]).reshape(m, 12)
+        return np.concatenate([radiance, sh], axis=1)
 
     # ------------------------------------------------------------------ driver
 

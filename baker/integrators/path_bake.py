@@ -1,7 +1,10 @@
 """The path tracer as a bake's integrator (``--method path``): every valid texel of every
 atlas gets ``samples`` paths (`FastPathIntegrator`), optionally guided to bright surfaces
 by a short pilot; a denoised bake keeps the direct and indirect parts apart and measures
-how far the direct part's sample variance over-states its error (`direct_gain`)."""
+how far the direct part's sample variance over-states its error (`direct_gain`).
+A directional bake (``--directional``) also gets, from the same paths, each texel's L1 SH of
+the incident radiance and the dominant direction + ambient derived from them (`baker.sh`),
+as extra atlases (`directional_atlases`) the manifest's ``directional`` names."""
 
 from __future__ import annotations
 
@@ -16,19 +19,31 @@ GAIN_CHECK_EVERY, GAIN_CHECK_MIN, GAIN_MAX = 16, 256, 64.0
 
 class PathBake(Integrator):
     def integrate(self, ctx: Context) -> Integrated:
+        from ..distributed import farm_for
+
+        with farm_for(ctx) as farm:  # None without --scheduler: the local thread pool
+            result = self._integrate(ctx, farm)
+            if farm is not None:
+                result.stats["distributed"] = farm.stats()
+            return result
+
+    def _integrate(self, ctx: Context, farm) -> Integrated:
         from ..raster import TexelJitter
         from .fast_path import FastPathIntegrator
         from .path import PathSettings
 
         cfg, stages = ctx.cfg, ctx.stages
         integ = FastPathIntegrator(ctx.scene, ctx.accel, ctx.lights, ctx.env)
+        integ.farm = farm  # batches.render sends its rounds to the cluster (baker.distributed)
         jitter = TexelJitter(ctx.scene, ctx.atlas, ctx.accel.geo_normals, ctx.accel.extent)
         points_of = partial(texel_points, jitter)
         if cfg.guide_depth > 0 and cfg.max_bounces > 0 and not ctx.lights.empty:
             with stages.stage("guide"):
                 integ.guide = plan_guide(ctx, integ, points_of)
+        directional = bool(getattr(cfg, "directional", False))
         ps = PathSettings(samples=cfg.samples, bounces=cfg.max_bounces, seed=cfg.seed,
-                          adaptive_error=cfg.adaptive_error, min_samples=cfg.min_samples)
+                          adaptive_error=cfg.adaptive_error, min_samples=cfg.min_samples,
+                          directional=directional)
         total = sum(int(tx.valid.sum()) for tx in ctx.texel_sets) * cfg.samples
         done = [0]
 
@@ -48,11 +63,46 @@ class PathBake(Integrator):
             atlases.append(AtlasResult(
                 image=atlas_image(tx, film.mean(), cfg.dilate),
                 variance=atlas_image(tx, film.variance_of_mean()), film=film,
-                denoise=partial(_denoise_split, tx, film, gain, cfg.dilate)))
+                denoise=partial(_denoise_split, tx, film, gain, cfg.dilate),
+                extra=directional_atlases(i, tx, film, cfg.dilate) if directional else {}))
         stats = {"guide_cells": integ.guide.cells if integ.guide is not None else 0}
         if gains:
             stats["direct_variance_gain"] = [round(g, 3) for g in gains]
-        return Integrated(atlases, rays=integ.rays, stats=stats)
+        manifest = {}
+        if directional:
+            from ..sh import CONVENTION
+
+            manifest["directional"] = dict(CONVENTION, atlases=[
+                {"index": i, **directional_files(i)} for i in range(len(atlases))])
+        return Integrated(atlases, rays=integ.rays, stats=stats, manifest=manifest)
+
+
+def directional_files(i: int) -> dict:
+    """The file names of atlas i's directional atlases, as the manifest's ``directional`` lists them."""
+    return {"sh": [f"lightmap_{i:02d}_sh{j}.exr" for j in range(4)],
+            "direction": f"lightmap_{i:02d}_direction.exr", "ambient": f"lightmap_{i:02d}_ambient.exr",
+            "directional": f"lightmap_{i:02d}_directional.exr"}
+
+
+def directional_sh(film) -> "np.ndarray":
+    """(N,4,3) float64 the L1 SH of each texel's incident radiance (`baker.sh`: ACN order, RGB
+    last) from a directional film's extra channels."""
+    return film.extra_mean(12).reshape(-1, 4, 3)
+
+
+def directional_atlases(i: int, tx, film, rings: int) -> dict:
+    """Atlas i's directional atlases, file name -> (H,W,3) float32: the four SH coefficients,
+    the dominant direction, the ambient and directional colours (`baker.sh.dominant`)."""
+    from ..sh import dominant
+
+    sh = directional_sh(film)
+    direction, ambient, strength = dominant(sh)
+    names = directional_files(i)
+    out = {name: atlas_image(tx, sh[:, j], rings) for j, name in enumerate(names["sh"])}
+    out[names["direction"]] = atlas_image(tx, direction, rings)
+    out[names["ambient"]] = atlas_image(tx, ambient, rings)
+    out[names["directional"]] = atlas_image(tx, strength, rings)
+    return out
 
 
 def _denoise_split(tx, film, gain: float, rings: int):
@@ -71,18 +121,11 @@ def texel_points(jitter, i: int, tx, every: bool = False):
     """rows (N,) int64, keys (N,) int64 and points(t, jit) -> SurfacePoints for atlas i's
     valid texels (every: all of them, the leak guard's invalid ones too). A key is
     (atlas << 32) + pixel: the sampler's per-texel stream, whatever the order of the bake."""
-    from .path import SurfacePoints
+    from .texel_points import TexelPoints
 
     idx = np.arange(len(tx)) if every else np.flatnonzero(tx.valid)
     keys = (np.int64(i) << np.int64(32)) + tx.pixel[idx].astype(np.int64)
-
-    def points(t, jit):
-        rows = idx[t]
-        pos, nrm, _ = jitter.points(tx, rows, jit)
-        ng = tx.geo_normal[rows].astype(np.float64)
-        return SurfacePoints(pos, nrm, ng, tx.triangle[rows].astype(np.int64))
-
-    return idx, keys, points
+    return idx, keys, TexelPoints(jitter, tx, idx)
 
 
 def direct_gain(integ, film, keys, points, ps, cancel) -> float:
@@ -104,8 +147,7 @@ def direct_gain(integ, film, keys, points, ps, cancel) -> float:
     for c in np.unique(counts):
         rows = np.flatnonzero(counts == c)
         settings = PathSettings(samples=int(c), bounces=0, seed=ps.seed + 0x5EED)
-        f = integ.render(len(rows), keys[sub[rows]], lambda t, jit, r=rows: points(sub[r[t]], jit),
-                         settings, cancel=cancel)
+        f = integ.render(len(rows), keys[sub[rows]], points.subset(sub[rows]), settings, cancel=cancel)
         check[rows] = f.mean()
     err2 = 0.5 * float(np.sum((film.direct.mean()[sub] - check) ** 2))
     var = float(np.sum(film.direct.variance_of_mean()[sub]))
