@@ -593,11 +593,12 @@ def _instances(scene, objs: list[int]) -> dict[int, tuple[int, float, bool]]:
 
 
 def _unwrap_all(scene, objs: list[int], cache_dir, workers, timeout, progress, tpu,
-                sources: list[int] | None = None) -> dict:
+                sources: list[int] | None = None, unwrap_on=None) -> dict:
     """Charts of each object in ``sources`` (default ``objs``), unwrapped piece by piece
-    (`split_pieces`) in worker processes, cached per piece; the pieces' charts are merged back
-    into one dict per object in the format of `unwrap_object` (chart ids numbered piece after
-    piece, so the result is the same whatever the number of workers)."""
+    (`split_pieces`) in worker processes (or on ``unwrap_on``, see `build_atlas`), cached per
+    piece; the pieces' charts are merged back into one dict per object in the format of
+    `unwrap_object` (chart ids numbered piece after piece, so the result is the same whatever
+    the number of workers and wherever they run)."""
     sources = objs if sources is None else sources
     jobs: dict = {}
     paths: dict = {}
@@ -632,7 +633,8 @@ def _unwrap_all(scene, objs: list[int], cache_dir, workers, timeout, progress, t
             else:
                 jobs[(i, k)] = (np.ascontiguousarray(pp, np.float32), pl.astype(np.int32), opts)
     nw = workers if workers is not None else max(1, (os.cpu_count() or 1))
-    inproc = {j: a for j, a in jobs.items() if nw <= 0 or len(a[1]) <= INPROCESS_MAX_TRIANGLES}
+    inproc = {j: a for j, a in jobs.items()
+              if (nw <= 0 and unwrap_on is None) or len(a[1]) <= INPROCESS_MAX_TRIANGLES}
     remote = {j: a for j, a in jobs.items() if j not in inproc}
     done = 0
     for j, args in inproc.items():
@@ -644,11 +646,15 @@ def _unwrap_all(scene, objs: list[int], cache_dir, workers, timeout, progress, t
         done += 1
         if progress:
             progress(done / max(len(jobs), 1) * 0.8, f'unwrapped "{names[j]}"')
-    for j, res in _run_workers(remote, names, nw, timeout).items():
+    if unwrap_on is None:
+        ran, where = _run_workers(remote, names, nw, timeout), "in workers"
+    else:  # the same unwrap_object on the same arrays, elsewhere: the same charts
+        ran, where = unwrap_on.run(remote, names, timeout), "on the cluster"
+    for j, res in ran.items():
         got[j] = res
         _store_cached(paths[j], res)
     if progress and remote:
-        progress(0.8, f"unwrapped {len(remote)} pieces in workers")
+        progress(0.8, f"unwrapped {len(remote)} pieces {where}")
     charts: dict = {}
     for i in sources:
         if len(plan[i]) == 1:
@@ -767,7 +773,7 @@ def _check_settings(scene, tpu, max_size, padding, objs):
 
 def build_atlas(scene, *, texels_per_unit: float | None = None, max_size: int = 2048,
                 padding: int = 2, keep_uvs: bool = False, cache_dir: Path | None = _default,
-                workers: int | None = None, timeout: float = 600.0, progress=None) -> Atlas:
+                workers: int | None = None, timeout: float = 600.0, progress=None, unwrap_on=None) -> Atlas:
     """Lightmap UVs for every baked object of ``scene``.
 
     texels_per_unit: texels per metre (None: `default_texels_per_unit`)
@@ -779,6 +785,11 @@ def build_atlas(scene, *, texels_per_unit: float | None = None, max_size: int = 
     workers:         worker processes for large objects (None: CPU count; 0: all in-process)
     timeout:         seconds the worker unwraps may take in all (E-XATLAS-TIMEOUT)
     progress:        optional ``progress(fraction, message)``
+    unwrap_on:       where the unwraps that miss the cache run instead of local worker
+                     processes: an object whose ``run(jobs, names, timeout)`` returns
+                     ``{job: unwrap_object(*jobs[job])}`` for ``jobs`` {job: (positions,
+                     triangles, options)} (`baker.distributed.unwrap.ClusterUnwrap`: a Dask
+                     cluster); None: here
     Raises SettingsError (E-TEXEL-DENSITY, E-ATLAS-TOO-BIG, E-ATLAS-SIZE, E-PADDING),
     InputError (E-NO-LIGHTMAP-UV, E-BAD-LIGHTMAP-UV), ChartError (E-XATLAS-*).
     """
@@ -795,7 +806,7 @@ def build_atlas(scene, *, texels_per_unit: float | None = None, max_size: int = 
         cache_dir = default_cache_dir()
     inst = _instances(scene, objs)
     sources = [i for i in objs if inst.get(i, (i,))[0] == i]
-    charts = _unwrap_all(scene, objs, cache_dir, workers, timeout, progress, tpu, sources)
+    charts = _unwrap_all(scene, objs, cache_dir, workers, timeout, progress, tpu, sources, unwrap_on)
 
     # pack input: one uv mesh per object (its charts on shelves, in PACK_UNITS_PER_TEXEL units
     # per lightmap texel), one square per instance of a shared unwrap

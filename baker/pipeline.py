@@ -190,9 +190,12 @@ def charts(loaded: Loaded, cfg: BakeSettings) -> Charted:
     """Unwrap (or keep) the lightmap UVs and pack the atlases; refuse a bake over the memory
     or time limits before any ray (`preflight`)."""
     from .charts import build_atlas
+    from .distributed import unwrap_on
 
-    atlas = build_atlas(loaded.scene, texels_per_unit=cfg.texels_per_unit, max_size=cfg.max_size,
-                        padding=cfg.padding, keep_uvs=cfg.keep_uvs)
+    # on a running cluster (--scheduler tcp://...) the unwraps that miss the chart cache run there
+    with unwrap_on(getattr(cfg, "scheduler", None)) as where:
+        atlas = build_atlas(loaded.scene, texels_per_unit=cfg.texels_per_unit, max_size=cfg.max_size,
+                            padding=cfg.padding, keep_uvs=cfg.keep_uvs, unwrap_on=where)
     scene = loaded.scene.with_lightmap_uvs(atlas.uvs, atlas.object_atlas)
     return Charted(scene, atlas, preflight(scene, atlas, cfg), loaded.warnings + list(getattr(atlas, "notes", ())))
 

@@ -155,8 +155,9 @@ SETTINGS: tuple[Setting, ...] = (
     Setting("scheduler", str, None,
             "bake on a Dask cluster: `local:N` (N worker processes here, one thread each) or "
             "`tcp://HOST:PORT` (a running `dask scheduler`); the same lightmap as a bake here, "
-            "bit for bit; needs `pip install 'baker[dist]'` (see docs/distributed.md)",
-            shown="none (threads here)", metavar="ADDRESS", methods=("path",)),
+            "bit for bit (path tracing, radiosity's form factors, and on `tcp://` the unwrap); needs "
+            "`pip install 'baker[dist]'` (see docs/distributed.md)",
+            shown="none (threads here)", metavar="ADDRESS", methods=("path", "radiosity")),
     Setting("max_memory", float, None,
             "refuse bakes estimated (before any ray) to need more memory", shown="80 % of RAM",
             metavar="GB", scale=1e9),

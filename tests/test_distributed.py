@@ -156,6 +156,111 @@ def test_local_n_starts_its_own_cluster_and_stops_it(tmp_path, small_batches):
     assert d["scheduler"] == "local" and d["workers"] == 1 and d["scene_builds"] == [1], d
 
 
+def worker_unwraps(client) -> list[int]:
+    """Object pieces each worker of ``client``'s cluster has unwrapped so far (`worker.unwrap`)."""
+    return [s["unwraps"] for _, s in sorted(client.run(worker.stats).items())]
+
+
+def test_the_unwrap_of_many_objects_runs_on_the_cluster_and_gives_the_local_atlas(cluster, tmp_path, monkeypatch):
+    """Every piece of every object (the Cornell box's boxes cut into pieces of 4 triangles) is
+    one task on the workers, both of them; the atlas is the in-process one bit for bit; a
+    second unwrap finds every piece in the local cache and reaches no cluster."""
+    from baker import charts
+    from baker.distributed.unwrap import ClusterUnwrap
+    from baker.pipeline import load_scene
+
+    c, client = cluster
+    c.scale(2)
+    client.wait_for_workers(2)
+    monkeypatch.setattr(charts, "PIECE_TRIANGLES", 4)  # pieces: cut and merged on the client
+    scene = load_scene(CORNELL_OBJ)
+    local = charts.build_atlas(scene, texels_per_unit=10, cache_dir=None, workers=0)
+    before, calls = worker_unwraps(client), charts.UNWRAP_CALLS
+    where = ClusterUnwrap(c.scheduler_address)
+    try:
+        dist = charts.build_atlas(scene, texels_per_unit=10, cache_dir=tmp_path, unwrap_on=where)
+    finally:
+        where.close()
+    ran = [b - a for a, b in zip(before, worker_unwraps(client), strict=True)]
+    pieces = len(list(tmp_path.rglob("*.npz")))  # each computed piece stored in the local cache
+    assert pieces > len(scene.objects) and where.counts["tasks"] == sum(ran) == pieces, (ran, pieces)
+    assert min(ran) > 0 and charts.UNWRAP_CALLS == calls  # on both workers, none here
+    for name in ("uvs", "tri_atlas", "object_atlas"):
+        assert np.array_equal(getattr(dist, name), getattr(local, name)), name
+    assert dist.sizes == local.sizes
+    # the charts themselves, before packing (which rounds to float32 texels): bit for bit
+    objs = charts._baked_objects(scene)
+    here = charts._unwrap_all(scene, objs, None, 0, 600.0, None, 10.0)
+    where = ClusterUnwrap(c.scheduler_address)
+    try:
+        there = charts._unwrap_all(scene, objs, None, 0, 600.0, None, 10.0, unwrap_on=where)
+    finally:
+        where.close()
+    assert where.counts["tasks"] == pieces and here.keys() == there.keys()
+    for i in here:
+        for k, v in here[i].items():
+            assert v.dtype == there[i][k].dtype and np.array_equal(v, there[i][k]), (i, k)
+    before = worker_unwraps(client)
+
+    again = ClusterUnwrap(c.scheduler_address)
+    cached = charts.build_atlas(scene, texels_per_unit=10, cache_dir=tmp_path, unwrap_on=again)
+    assert again.client is None and again.counts["tasks"] == 0
+    assert worker_unwraps(client) == before
+    assert np.array_equal(cached.uvs, local.uvs)
+
+
+def test_the_bakes_charts_stage_unwraps_on_a_running_cluster(cluster, tmp_path, monkeypatch):
+    """The bake's charts stage (pipeline.charts) sends its unwraps to the --scheduler's cluster:
+    with an empty chart cache, one task per object, and the atlas of a bake without it; with
+    ``local:N`` it unwraps in local worker processes (no cluster started for it)."""
+    from baker import charts, pipeline
+    from baker.settings import BakeSettings
+
+    c, client = cluster
+    monkeypatch.setenv("BAKER_CACHE_DIR", str(tmp_path / "cache"))
+    cfg = BakeSettings(scheduler=c.scheduler_address, texels_per_unit=10).resolved().check()
+    loaded = pipeline.load(CORNELL_OBJ, cfg)
+    before = sum(worker_unwraps(client))
+    charted = pipeline.charts(loaded, cfg)
+    assert sum(worker_unwraps(client)) - before == len(loaded.scene.objects)  # each object one task
+    local = charts.build_atlas(loaded.scene, texels_per_unit=10, cache_dir=None, workers=0)
+    assert np.array_equal(charted.atlas.uvs, local.uvs) and charted.atlas.sizes == local.sizes
+    monkeypatch.setattr(dist_cluster, "connect", None)  # local:N: not called
+    monkeypatch.setenv("BAKER_CACHE_DIR", str(tmp_path / "cache2"))
+    cfg = BakeSettings(scheduler="local:2", texels_per_unit=10).resolved().check()
+    assert np.array_equal(pipeline.charts(loaded, cfg).atlas.uvs, local.uvs)
+
+
+def test_radiosity_on_two_workers_is_the_local_transport_and_lightmap(cluster, monkeypatch):
+    """--method radiosity with --scheduler: the first passes' blocks of form-factor rows (small
+    here: dozens of blocks) run on both workers, each building the patches once; F, D, G, the
+    solved values, the lightmaps and the ray count are the local bake's bit for bit."""
+    from baker.integrators.radiosity import tracing
+
+    c, client = cluster
+    c.scale(2)
+    client.wait_for_workers(2)
+    monkeypatch.setattr(tracing, "RAYS_PER_CHUNK", 1 << 11)  # blocks are cut on the client
+    kw = dict(write=False, method="radiosity", samples=8, texels_per_unit=6, denoise=False)
+    here = baker.bake(CORNELL_OBJ, **kw)
+    before = client.run(worker.stats)
+    there = baker.bake(CORNELL_OBJ, scheduler=c.scheduler_address, **kw)
+    after = client.run(worker.stats)
+    a, b = here.transport, there.transport
+    assert a.F.nnz > 1000
+    assert all(np.array_equal(getattr(a.F, k), getattr(b.F, k)) for k in ("data", "indices", "indptr"))
+    for name in ("D", "G", "values", "albedo", "area", "source_patch"):
+        x, y = getattr(a, name), getattr(b, name)
+        assert x.dtype == y.dtype and np.array_equal(x, y), name
+    for x, y in zip(here.lightmaps, there.lightmaps, strict=True):
+        assert np.array_equal(x, y)
+    assert here.stats["rays"] == there.stats["rays"] > 0
+    d = there.stats["distributed"]
+    blocks = [after[w]["row_blocks"] - before[w]["row_blocks"] for w in sorted(after)]
+    assert d["workers_used"] == 2 and min(blocks) > 0 and sum(blocks) == d["chunks"] > 10, (blocks, d)
+    assert [after[w]["radiosity_builds"] - before[w]["radiosity_builds"] for w in sorted(after)] == [1, 1]
+
+
 def test_the_chunk_sampler_is_the_round_sampler_on_the_chunk():
     """A worker's sampler over a chunk's keys alone gives the round sampler's numbers at the
     chunk's render indices, in the Sobol table's dimensions and beyond (hashed)."""
@@ -176,7 +281,6 @@ def test_the_chunk_sampler_is_the_round_sampler_on_the_chunk():
 @pytest.mark.parametrize("scheduler, settings, code", [
     ("farm:8", {}, "E-SCHEDULER"),
     ("local:0", {}, "E-SCHEDULER"),
-    ("local:2", {"method": "radiosity"}, "E-SCHEDULER"),
     ("local:2", {"bake_pass": "ao"}, "E-SCHEDULER"),
 ])
 def test_bad_schedulers_are_refused_before_the_scene_loads(tmp_path, scheduler, settings, code):

@@ -11,7 +11,7 @@ from ..errors import SettingsError
 INSTALL = "pip install 'baker[dist]'"
 LOCAL = re.compile(r"local:(\d+)")
 REMOTE = re.compile(r"(tcp|tls)://\S+:\d+")
-METHODS = ("path",)  # the integrators that run on a cluster
+METHODS = ("path", "radiosity")  # the integrators that run on a cluster
 
 
 def have_dask() -> bool:
@@ -30,9 +30,9 @@ def check_scheduler(value: str | None, integrator: str = "path") -> None:
                             fix="use local:N (N worker processes here) or tcp://HOST:PORT (a running "
                                 "`dask scheduler`)")
     if integrator not in METHODS:
-        raise SettingsError(f"a bake on a cluster runs the path tracer, not {integrator!r}",
+        raise SettingsError(f"a bake on a cluster runs the path tracer or radiosity, not {integrator!r}",
                             subject="scheduler", code="E-SCHEDULER",
-                            fix="use --method path (and --pass light), or bake without --scheduler")
+                            fix="use --method path or radiosity (and --pass light), or bake without --scheduler")
     if not have_dask():
         raise SettingsError("--scheduler needs Dask (dask.distributed), which is not installed",
                             subject="scheduler", code="E-NO-DASK", fix=f"install it: {INSTALL}")

@@ -10,6 +10,9 @@ A finished chunk's film is added at its texels' rows: rows of a round are each o
 and zero before it, so the film is the local one bit for bit in whatever order chunks finish
 (`merge`). A worker that dies has its chunks run again elsewhere (Dask reschedules them and
 gives a new worker the bundle again); cancel() between chunks cancels the futures in flight.
+Radiosity (`Farm.form_factor_rows`, called by `RadiosityIntegrator._first_pass`) sends each
+chunk of sources of a round, a block of form-factor rows, as a task and hands the blocks back
+in their order, for the local reduction.
 """
 
 from __future__ import annotations
@@ -51,6 +54,7 @@ class Farm:
         self.published: list[str] = []
         self.bundle = self.publish(bundle, self.scene)
         self.guide = (None, None, None, None)  # (guide.Guide, its digest, its name, its future)
+        self.radiosity = (None, None, None, None)  # (RadiosityIntegrator, bundle digest, name, future)
         self.counts: Counter = Counter(bundle_bytes=len(bundle))
         self.chunk_seconds: list[float] = []
         self.client_seconds = 0.0  # the client's own work: chunks cut and sent, films added
@@ -164,6 +168,79 @@ class Farm:
             self.client.cancel(list(pending))
             raise
 
+    def _radiosity_for(self, integ) -> tuple[str, str]:
+        """(digest, name) of the radiosity bundle (texel sets, settings, patch size: what a
+        worker builds the client's patches from, and the integrator's class, pickled by name:
+        the worker imports it when it loads the bundle) published on the cluster, sent once."""
+        if self.radiosity[0] is not integ:
+            data = pickle.dumps({"kind": type(integ), "texel_sets": integ.texel_sets, "settings": integ.cfg,
+                                 "dilate": integ.dilate, "patch_size": int(integ.patch_size)}, protocol=5)
+            digest = hashlib.sha256(data).hexdigest()[:24]
+            name = f"baker-radiosity-{self.tag}-{digest}"
+            self.radiosity = (integ, digest, name, self.publish(data, name))
+            self.counts["radiosity_bytes"] += len(data)
+        return self.radiosity[1], self.radiosity[2]
+
+    def form_factor_rows(self, integ, chunks: list, sampler, offset: int, cancel):
+        """`RadiosityIntegrator._first_pass` on the cluster: each chunk (lo, hi) of sources (a
+        block of form-factor rows) one task (`worker.run_rows`), a window of them in flight;
+        yields their parts in chunk order (the reduction is the local one, in the same order,
+        whatever finishes first)."""
+        digest, name = self._radiosity_for(integ)
+        fb_key = np.asarray(integ.fb_key, np.int64)
+        threads = self.threads()
+        todo = iter(enumerate(chunks))
+        pending: dict = {}
+        ready: dict = {}
+        nxt = 0
+        self.counts["rounds"] += 1
+
+        def submit():
+            item = next(todo, None)
+            if item is None:
+                return False
+            i, (lo, hi) = item
+            spec = worker.RowsSpec(digest=self.digest, scene=self.scene, radiosity=digest, name=name,
+                                   fb_key=fb_key, keys=np.asarray(sampler.keys[lo:hi], np.int64),
+                                   lo=int(lo), hi=int(hi), offset=int(offset))
+            key = f"baker-rows-{self.tag}-{self.counts['chunks']}"
+            self.counts["chunks"] += 1
+            self.counts["sent_bytes"] += spec.nbytes()
+            pending[self.client.submit(worker.run_rows, spec, key=key, pure=False)] = i
+            return True
+
+        try:
+            while len(pending) < WINDOW_PER_THREAD * threads and submit():
+                pass
+            last = time.monotonic()
+            while pending or ready:
+                while nxt in ready:
+                    part = ready.pop(nxt)
+                    nxt += 1
+                    yield part
+                if not pending:
+                    continue
+                if cancel is not None and cancel():
+                    raise Cancelled("the bake was cancelled", fix="earlier outputs are unchanged")
+                done = self._finished(pending)
+                if not done:
+                    last = self._check_stalled(last)
+                    continue
+                last = time.monotonic()
+                for f in done:
+                    i = pending.pop(f)
+                    part = self._result(f)
+                    f.release()
+                    self.counts["radiosity_rays"] += part.pop("rays_traced")
+                    self.chunk_seconds.append(part.pop("seconds"))
+                    self.workers_used.add(part.pop("pid"))
+                    self.counts["received_bytes"] += sum(a.nbytes for a in _arrays(part))
+                    ready[i] = part
+                    submit()
+        except BaseException:
+            self.client.cancel(list(pending))
+            raise
+
     def _finished(self, pending: dict) -> list:
         """The futures of ``pending`` done within POLL_SECONDS (in submission order)."""
         from distributed import wait
@@ -246,3 +323,12 @@ def merge(film: Film, rows: np.ndarray, part: Film) -> None:
                 dst = np.zeros((len(film.count),) + a.shape[1:], a.dtype)
                 setattr(film, f.name, dst)
             dst[rows] += a
+
+
+def _arrays(part: dict):
+    """The numpy arrays of a radiosity chunk's part (its hits' too)."""
+    for v in part.values():
+        if isinstance(v, np.ndarray):
+            yield v
+        elif isinstance(v, tuple):
+            yield from (a for a in v if isinstance(a, np.ndarray))

@@ -4,10 +4,13 @@ A worker fetches the scene bundle once (`fetch`: the bytes the bake published on
 as a Dask dataset) and builds its Embree scene, tracer tables and texel jitter from it once
 (`built`, cached by the bundle's digest, the latest `KEEP` scenes); each chunk task
 (`run_chunk`) then traces its texels' paths through the very function the local thread pool
-runs (`batches._paths`) and returns their film. A chunk names the bundle instead of taking it
-as an argument: Dask would otherwise keep the bytes as a replica on every worker and its
-memory manager drop and send them again between rounds. `stats` says what the worker fetched,
-built and ran (the tests count with it); `fingerprint` what code it runs.
+runs (`batches._paths`) and returns their film; a radiosity task (`run_rows`) traces a block
+of form-factor rows through `RadiosityIntegrator._trace_chunk`, on patches the worker builds
+once per bake (`_radiosity`); an unwrap task (`unwrap`) runs `charts.unwrap_object`. A chunk
+names the bundle instead of taking it as an argument: Dask would otherwise keep the bytes as
+a replica on every worker and its memory manager drop and send them again between rounds.
+`stats` says what the worker fetched, built and ran (the tests count with it); `fingerprint`
+what code it runs.
 
 Imports no Blender (and Dask only in `fetch`): a worker needs the baker package and its
 numeric libraries.
@@ -107,7 +110,7 @@ class Built:
         from ..raster import TexelJitter
 
         t = time.perf_counter()
-        parts = pickle.loads(bundle)
+        parts = self.bundle_parts = pickle.loads(bundle)
         scene = parts["scene"]
         self.accel = Accel(scene.positions, scene.triangles, threads=1)
         self.integ = FastPathIntegrator(scene, self.accel, parts["lights"], parts["env"])
@@ -254,13 +257,99 @@ def run_chunk(spec: ChunkSpec) -> ChunkResult:
     return ChunkResult(film, int(integ.rays), time.perf_counter() - t, os.getpid())
 
 
+def unwrap(positions: np.ndarray, triangles: np.ndarray, options: dict) -> dict:
+    """An unwrap task (`unwrap.ClusterUnwrap`): `charts.unwrap_object` of one object piece,
+    (P,3) float32 positions and (T,3) int32 triangles, here as in the bake's own worker
+    processes (xatlas is deterministic: the same charts)."""
+    from ..charts import unwrap_object
+
+    res = unwrap_object(positions, triangles, options)
+    with _lock:
+        _counts["unwraps"] += 1
+    return res
+
+
+@dataclass(frozen=True)
+class RowsSpec:
+    """One chunk of a radiosity first pass (`RadiosityIntegrator._trace_chunk`): a block of
+    form-factor rows, the sources [lo, hi) of a round.
+
+    digest, scene: the scene bundle's digest and name (`built`)
+    radiosity, name: the radiosity bundle's digest and name (texel sets, settings, patch size)
+    fb_key:   (F,) int64 the fallback patches made before this round, in order
+    keys:     (hi-lo,) int64 the sources' sampler keys
+    lo, hi, offset: local source indices of the round and the round's first global source
+    """
+
+    digest: str
+    scene: str
+    radiosity: str
+    name: str
+    fb_key: np.ndarray
+    keys: np.ndarray
+    lo: int
+    hi: int
+    offset: int
+
+    def nbytes(self) -> int:
+        return self.fb_key.nbytes + self.keys.nbytes
+
+
+def _radiosity(spec: RowsSpec):
+    """This worker's `RadiosityIntegrator` for the bake, its patches and lookup tables built
+    once (as the client's: the same texels and patch size), with the round's fallback patches."""
+    scene = built(spec.digest, spec.scene)
+
+    def make():
+        parts = pickle.loads(fetch(spec.name))  # its "kind": the client's RadiosityIntegrator class
+        b = scene.bundle_parts
+        r = parts["kind"](b["scene"], b["atlas"], scene.accel, b["lights"], b["env"], scene.integ,
+                                parts["texel_sets"], parts["settings"], parts["dilate"])
+        patch_of_texel = r._patch_ids(parts["patch_size"])
+        r._lookup_tables(patch_of_texel)
+        r.p_tex = int(patch_of_texel.max()) + 1 if r.num_texels else 0
+        with _lock:
+            _counts["radiosity_builds"] += 1
+        return r
+
+    base = _once(scene.guides, ("radiosity", spec.radiosity), make)
+
+    def round_view():  # fb_patch as run() makes it: fallback key -> patch, in order of creation
+        v = copy.copy(base)
+        v.fb_key = spec.fb_key
+        v.fb_patch = np.full(2 * base.scene.num_triangles + base.num_texels, -1, np.int64)
+        v.fb_patch[spec.fb_key] = base.p_tex + np.arange(len(spec.fb_key))
+        return v
+
+    return _once(scene.guides, ("radiosity-round", spec.radiosity, len(spec.fb_key)), round_view)
+
+
+def run_rows(spec: RowsSpec) -> dict:
+    """Trace a block of form-factor rows: `_trace_chunk` of its sources, as the local bake
+    does (the round's sampler over the block's keys alone: a source's numbers depend on its
+    key only); plus the rays traced, the seconds and the process."""
+    r = _radiosity(spec)
+    t = time.perf_counter()
+    sampler = r._sampler(spec.keys)
+    before = r.accel.rays_traced
+    part = r._trace_chunk(sampler, spec.lo, spec.hi, spec.offset, first=spec.lo)
+    part["rays_traced"] = int(r.accel.rays_traced - before)  # exact with one thread per worker
+    part["seconds"] = time.perf_counter() - t
+    part["pid"] = os.getpid()
+    with _lock:
+        _counts["row_blocks"] += 1
+    return part
+
+
 def stats() -> dict:
     """What this worker process did: ``fetches`` and ``builds`` {digest: times} (1 each: the
     scene is sent to and built on a worker once), guides loaded, chunks run, bundle bytes
-    received and build time, and whether Blender was ever imported here (it must not be)."""
+    received and build time, object pieces unwrapped (`unwrap`), and whether Blender was ever
+    imported here (it must not be)."""
     with _lock:
         return {"pid": os.getpid(), "fetches": dict(_fetches), "builds": dict(_builds), "cached": list(_built),
-                "chunks": _counts["chunks"], "guides": _counts["guides"],
+                "chunks": _counts["chunks"], "guides": _counts["guides"], "unwraps": _counts["unwraps"],
+                "row_blocks": _counts["row_blocks"], "radiosity_builds": _counts["radiosity_builds"],
                 "bundle_bytes": _counts["bundle_bytes"], "build_ms": _counts["build_ms"],
                 "bpy": "bpy" in sys.modules}
 
@@ -281,8 +370,9 @@ def fingerprint() -> dict:
     the baker sources. Client and workers must agree for bit-identical lightmaps."""
     import embreex
     import numba
+    import xatlas
 
-    from .. import __version__
+    from ..version import __version__
 
     h = hashlib.sha1()
     root = Path(__file__).resolve().parents[1]
@@ -290,5 +380,6 @@ def fingerprint() -> dict:
         h.update(str(f.relative_to(root)).encode())
         h.update(f.read_bytes())
     return {"python": sys.version.split()[0], "numpy": np.__version__, "numba": numba.__version__,
-            "embreex": getattr(embreex, "__version__", "?"), "baker": __version__,
+            "embreex": getattr(embreex, "__version__", "?"),
+            "xatlas": getattr(xatlas, "__version__", "?"), "baker": __version__,
             "sources": h.hexdigest()[:16]}

@@ -45,7 +45,11 @@ class RadiosityResult:
 
 
 class RadiosityIntegrator:
-    """Form factors and first-bounce terms for the texels of ``texel_sets``."""
+    """Form factors and first-bounce terms for the texels of ``texel_sets``; with a ``farm``
+    (`baker.distributed.farm.Farm`, ``--scheduler``) the first passes' chunks of sources
+    (form-factor row blocks) run on the cluster's workers."""
+
+    farm = None
 
     def __init__(self, scene, atlas, accel, lights, env, integ, texel_sets, settings: RadiositySettings,
                  dilate_rings: int = 4):
@@ -326,45 +330,84 @@ class RadiosityIntegrator:
 
     def _first_pass(self, src_lo, src_hi, sampler, offset, acc, record, tick, cancel):
         """Trace sources [src_lo, src_hi) (local indices into ``sampler``'s keys; global =
-        local + offset): first-bounce terms into ``acc``, hit pairs into ``record``.
+        local + offset): first-bounce terms into ``acc``, hit pairs into ``record``, chunk by
+        chunk (`_trace_chunk`: here, or on the cluster's workers with a ``farm``; the chunks
+        are reduced in their order either way, `_reduce_chunk`)."""
+        chunks = [(src_lo + lo, src_lo + hi) for lo, hi in self._chunks(src_hi - src_lo)]
+        if self.farm is not None:
+            parts = self.farm.form_factor_rows(self, chunks, sampler, offset, cancel)
+        else:
+            parts = self._local_chunks(chunks, sampler, offset, cancel)
+        for part in parts:
+            self._reduce_chunk(part, acc, record, tick)
+
+    def _local_chunks(self, chunks, sampler, offset, cancel):
+        for lo, hi in chunks:
+            if cancel is not None and cancel():
+                raise Cancelled("the bake was cancelled", fix="earlier outputs are unchanged")
+            yield self._trace_chunk(sampler, lo, hi, offset)
+
+    def _trace_chunk(self, sampler, lo: int, hi: int, offset: int, first: int = 0) -> dict:
+        """One chunk: sources [lo, hi) of a round (local indices; global = local + offset;
+        ``sampler`` holds the round's keys from local index ``first`` on). A source's rays are
+        all in its chunk, so the chunk's rows are the whole rows.
 
         D: the first bounce at the source. G: the first *indirect* bounce, gathered exactly:
         albedo x first bounce at each cosine ray's hit point (not the hit patch's average,
         which is wrong where the irradiance changes by orders of magnitude inside a texel,
-        e.g. a ceiling next to a light). Bounces beyond it come from the patches."""
+        e.g. a ceiling next to a light). Bounces beyond it come from the patches.
+        Returns {"row": first global source, "n": hi - lo, "alb", "sum", "sq": (n,3) float64
+        per-source sums, "D", "G": (E,n,3) float64 (G None without bounces), "hits": (source,
+        patch, weight, fallback key) of the hits (`_hit_patch`) or None, "rays": sources' rays}."""
         E = len(self.emitters)
         gather = int(self.cfg.bounces) > 0
-        for lo, hi in self._chunks(src_hi - src_lo):
-            if cancel is not None and cancel():
-                raise Cancelled("the bake was cancelled", fix="earlier outputs are unchanged")
-            local, u = self._rays(sampler, src_lo + lo, src_lo + hi)
-            src = local + offset
-            pts, stri, sbary = self._source_points(src, u[:, 0:2])
-            row = src - acc["base"]
-            alb = self.integ.albedo(stri, sbary)
-            d_e, wi, above, tri, t, bary = self._first_bounce(pts, u[:, 2:7], u[:, 7:9])
-            hit = np.flatnonzero((tri >= 0) & above)
-            g_e = np.zeros_like(d_e)
-            if gather and hit.size:
-                hp = self._hit_points(SurfacePoints(pts.position[hit], pts.normal[hit],
-                                                    pts.geo_normal[hit]), wi[hit], tri[hit],
-                                      t[hit], bary[hit])
-                d2, *_ = self._first_bounce(hp, u[hit, 9:14], u[hit, 14:16])
-                g_e[:, hit] = d2 * self.integ.albedo(tri[hit], bary[hit])[None]
-            per_ray = d_e.sum(axis=0) + g_e.sum(axis=0)
-            nsrc = acc["alb"].shape[0]
-            for c in range(3):
-                acc["alb"][:, c] += np.bincount(row, alb[:, c], minlength=nsrc)
-                acc["sum"][:, c] += np.bincount(row, per_ray[:, c], minlength=nsrc)
-                acc["sq"][:, c] += np.bincount(row, per_ray[:, c] ** 2, minlength=nsrc)
-                for e in range(E):
-                    acc["D"][e, :, c] += np.bincount(row, d_e[e, :, c], minlength=nsrc)
-                    if gather:
-                        acc["G"][e, :, c] += np.bincount(row, g_e[e, :, c], minlength=nsrc)
-            if hit.size:
-                h, patch, weight, key = self._hit_patch(wi[hit], tri[hit], bary[hit])
-                record(src[hit[h]], patch, weight, key)
-            tick(len(src))
+        local, u = self._rays(sampler, lo - first, hi - first)
+        local = local + first
+        src = local + offset
+        pts, stri, sbary = self._source_points(src, u[:, 0:2])
+        row = src - (offset + lo)
+        alb = self.integ.albedo(stri, sbary)
+        d_e, wi, above, tri, t, bary = self._first_bounce(pts, u[:, 2:7], u[:, 7:9])
+        hit = np.flatnonzero((tri >= 0) & above)
+        g_e = np.zeros_like(d_e)
+        if gather and hit.size:
+            hp = self._hit_points(SurfacePoints(pts.position[hit], pts.normal[hit],
+                                                pts.geo_normal[hit]), wi[hit], tri[hit],
+                                  t[hit], bary[hit])
+            d2, *_ = self._first_bounce(hp, u[hit, 9:14], u[hit, 14:16])
+            g_e[:, hit] = d2 * self.integ.albedo(tri[hit], bary[hit])[None]
+        per_ray = d_e.sum(axis=0) + g_e.sum(axis=0)
+        n = hi - lo
+        part = {"row": offset + lo, "n": n, "alb": np.zeros((n, 3)), "sum": np.zeros((n, 3)),
+                "sq": np.zeros((n, 3)), "D": np.zeros((E, n, 3)), "G": np.zeros((E, n, 3)) if gather else None,
+                "hits": None, "rays": len(src)}
+        for c in range(3):  # bincount sums each row's rays in order: the rows as one pass over all
+            part["alb"][:, c] = np.bincount(row, alb[:, c], minlength=n)
+            part["sum"][:, c] = np.bincount(row, per_ray[:, c], minlength=n)
+            part["sq"][:, c] = np.bincount(row, per_ray[:, c] ** 2, minlength=n)
+            for e in range(E):
+                part["D"][e, :, c] = np.bincount(row, d_e[e, :, c], minlength=n)
+                if gather:
+                    part["G"][e, :, c] = np.bincount(row, g_e[e, :, c], minlength=n)
+        if hit.size:
+            h, patch, weight, key = self._hit_patch(wi[hit], tri[hit], bary[hit])
+            part["hits"] = (src[hit[h]], patch, weight, key)
+        return part
+
+    @staticmethod
+    def _reduce_chunk(part: dict, acc: dict, record, tick) -> None:
+        """A chunk's rows into ``acc`` (zero there before: 0 + x == x) and its hits into
+        ``record``; chunks reduced in order give the same transport wherever they ran."""
+        r0 = part["row"] - acc["base"]
+        r1 = r0 + part["n"]
+        for name in ("alb", "sum", "sq"):
+            acc[name][r0:r1] += part[name]
+        acc["D"][:, r0:r1] += part["D"]
+        if part["G"] is not None:
+            acc["G"][:, r0:r1] += part["G"]
+        if part["hits"] is not None:
+            record(*part["hits"])
+        tick(part["rays"])
 
     # ------------------------------------------------------------------ driver
 
@@ -387,6 +430,7 @@ class RadiosityIntegrator:
                 f"(limit {limit / 1e9:.2f} GB): matrix-free gathering (every bounce re-traces its "
                 f"rays), no transport.npz, so this bake cannot be relit")
         estimate = self.estimate_bytes(k)
+        self.patch_size = k  # a farm's workers build the same patches
         patch_of_texel = self._patch_ids(k)
         P_tex = int(patch_of_texel.max()) + 1 if N else 0
         self._lookup_tables(patch_of_texel)
@@ -536,8 +580,9 @@ class RadiosityIntegrator:
             "solve_seconds": round(t_solve, 4), "emitter_iterations": emitter_iterations,
             "emitter_solve_seconds": round(t_each, 4),
             "seconds": round(time.perf_counter() - t0, 3)}}
+        farm_rays = self.farm.counts["radiosity_rays"] if self.farm is not None else 0  # traced there
         return RadiosityResult(per_atlas, images, films, transport, stats, warnings,
-                               int(self.accel.rays_traced))
+                               int(self.accel.rays_traced) + int(farm_rays))
 
     # ------------------------------------------------------------------ matrix-free
 
@@ -591,6 +636,16 @@ def bake_radiosity(scene, atlas, accel, lights, env, integ, texel_sets, cfg,
                    progress=None, cancel=None) -> RadiosityResult:
     """The pipeline's entry point (cfg: BakeSettings)."""
     settings = RadiositySettings.from_bake(cfg)
+    from types import SimpleNamespace
+
+    from ...distributed import farm_for
+
     r = RadiosityIntegrator(scene, atlas, accel, lights, env, integ, texel_sets, settings,
                             dilate_rings=int(cfg.dilate))
-    return r.run(progress, cancel)
+    # --scheduler: the first passes' row blocks run on the cluster (None: here)
+    with farm_for(SimpleNamespace(cfg=cfg, scene=scene, atlas=atlas, lights=lights, env=env)) as farm:
+        r.farm = farm
+        result = r.run(progress, cancel)
+        if farm is not None:
+            result.stats["distributed"] = farm.stats()
+    return result
