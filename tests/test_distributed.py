@@ -275,7 +275,7 @@ def test_the_chunk_sampler_is_the_round_sampler_on_the_chunk():
     texel, s = np.repeat(tex, 4), np.tile(np.arange(4, 8), len(tex))
     for d0, n in ((0, 2), (2, 10), (10, 6)):  # the last beyond the table: hashed from the keys
         assert np.array_equal(part.get(texel, s, d0, n), full.get(texel, s, d0, n))
-    assert np.array_equal(part.shift[tex], full.shift[tex]) and np.array_equal(part.table, full.table)
+    assert np.array_equal(part.shift, full.shift[tex]) and np.array_equal(part.table, full.table)
 
 
 @pytest.mark.parametrize("scheduler, settings, code", [

@@ -334,3 +334,23 @@ def test_camera_reference_is_the_diffuse_part(scenes, tmp_path):
     base = np.array([0.5, 0.4, 0.3])
     assert np.all(lit[floor] <= base + 1e-4) and np.all(lit[floor] >= 0.85 * base), lit[floor]
     assert lit[window].max() == 0.0
+
+
+def test_fallback_puts_the_users_render_settings_back(scenes):
+    """The fallback bakes in the user's open scene (the add-on): every Cycles setting it
+    changes (`cycles_setup.SETTINGS`) is as the user had it afterwards."""
+    from baker.blender.cycles_setup import SETTINGS, saved_settings
+    from baker.blender.extract import open_blend, scene_from_current
+
+    bpy = open_blend(scenes["procedural"][0])
+    sc = bpy.context.scene
+    sc.render.engine = "BLENDER_EEVEE_NEXT"
+    sc.cycles.samples, sc.cycles.seed, sc.cycles.use_animated_seed = 7, 11, True
+    sc.cycles.sample_clamp_indirect, sc.cycles.caustics_refractive, sc.cycles.blur_glossy = 3.0, False, 0.5
+    sc.render.threads_mode, sc.render.threads = "FIXED", 1
+    sc.render.bake.margin, sc.render.bake.use_pass_color = 9, True
+    before = saved_settings(sc)
+    assert len(before) == len(SETTINGS)
+    s = scene_from_current()
+    assert any(m.fallback for m in s.materials)  # the fallback ran
+    assert saved_settings(sc) == before

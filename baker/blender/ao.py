@@ -13,7 +13,8 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import BlenderError, InputError
-from .cycles import _add_target, _bake_targets, _configure_cycles, _read_image, _reduced_material, select_for_bake
+from .cycles import _add_target, _bake_targets, _read_image, _reduced_material, select_for_bake
+from .cycles_setup import configure_cycles
 from .extract import GEOMETRY_TYPES, LIGHTMAP_UV, open_blend, quiet_stdout, render_visible_objects
 
 TARGET_IMAGE = "baker_cycles_ao_{:02d}"
@@ -52,7 +53,7 @@ def bake_ao(blend_path: str | Path, atlas_sizes: list[tuple[int, int]], *, dista
     if sc.world is None:
         sc.world = bpy.data.worlds.new("baker_ao_world")
     sc.world.light_settings.distance = float(distance)
-    _configure_cycles(sc, samples, seed, threads, None)
+    configure_cycles(sc, samples, seed, threads, None)
     select_for_bake(bpy, bpy.context.view_layer, targets)
     try:
         with quiet_stdout():

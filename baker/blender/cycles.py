@@ -16,13 +16,13 @@ Importing this module does not import bpy.
 
 from __future__ import annotations
 
-import os
 from collections.abc import Mapping
 from pathlib import Path
 
 import numpy as np
 
 from ..errors import BlenderError, InputError, SettingsError
+from .cycles_setup import configure_cycles, select_only
 from .extract import (ATLAS_PROP, BAKE_PROP, DEFAULT_MATERIAL, GEOMETRY_TYPES, LIGHTMAP_UV,
                       _rgb, base_color_image_node, image_uv_map, open_blend, quiet_stdout,
                       render_visible_objects, surface_shader)
@@ -107,7 +107,7 @@ def bake_diffuse(blend_path: str | Path, atlas_sizes: list[tuple[int, int]], *,
             _add_target(m, images[atlas])  # a private copy per baked object: its own target node
             slot.material = m
 
-    _configure_cycles(sc, samples, seed, threads, max_bounces)
+    configure_cycles(sc, samples, seed, threads, max_bounces)
     select_for_bake(bpy, view_layer, targets)
     passes = ({"DIRECT"} if direct else set()) | ({"INDIRECT"} if indirect else set())
     try:
@@ -253,15 +253,7 @@ def copy_texture_node(nt, img_node):
 def select_for_bake(bpy, view_layer, names) -> None:
     """Select exactly the objects ``names`` (shown, selectable; the first by name active), as
     Cycles' bake operator bakes the selection."""
-    for ob in view_layer.objects:
-        ob.select_set(False)
-    baked = [bpy.data.objects[n] for n in sorted(names)]
-    for ob in baked:
-        ob.hide_viewport = False
-        ob.hide_select = False
-        ob.hide_set(False)
-        ob.select_set(True)
-    view_layer.objects.active = baked[0]
+    select_only(view_layer, [bpy.data.objects[n] for n in sorted(names)])
 
 
 def _add_target(mat, image) -> None:
@@ -275,42 +267,6 @@ def _add_target(mat, image) -> None:
         n.select = False
     node.select = True
     nt.nodes.active = node
-
-
-def _configure_cycles(sc, samples, seed, threads, max_bounces) -> None:
-    sc.render.engine = "CYCLES"
-    cy = sc.cycles
-    cy.device = "CPU"
-    cy.samples = int(samples)
-    cy.use_adaptive_sampling = False
-    cy.use_denoising = False
-    cy.seed = int(seed)
-    cy.use_animated_seed = False
-    cy.sample_clamp_direct = 0.0  # no clamping: an unbiased reference
-    cy.sample_clamp_indirect = 0.0
-    if max_bounces is not None:
-        cy.max_bounces = int(max_bounces)
-        cy.diffuse_bounces = int(max_bounces)
-        # real materials: light through glass, off metal and past cut-outs is bounded by the
-        # total alone, as baker's paths are
-        cy.glossy_bounces = int(max_bounces)
-        cy.transmission_bounces = int(max_bounces)
-        cy.transparent_max_bounces = int(max_bounces)
-    cy.caustics_reflective = True  # Cycles' defaults, stated: no path is dropped
-    cy.caustics_refractive = True
-    cy.blur_glossy = 0.0
-    r = sc.render
-    if threads is None:
-        r.threads_mode = "AUTO"
-    else:
-        r.threads_mode = "FIXED"
-        r.threads = max(1, min(int(threads), os.cpu_count() or 1, 1024))
-    b = r.bake
-    b.margin = 0
-    b.use_clear = True
-    b.use_selected_to_active = False
-    b.target = "IMAGE_TEXTURES"
-    b.use_pass_color = False
 
 
 def _read_image(img) -> np.ndarray:

@@ -19,6 +19,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .cycles_setup import configure_cycles, restore_settings, saved_settings, select_only
+
 FALLBACK_SIZE = 128  # texels on a side of each baked input image
 FALLBACK_SAMPLES = 16  # Cycles samples per texel (anti-aliasing of the procedural pattern)
 FALLBACK_MARGIN = 4  # texels of Cycles' bake margin (bilinear lookups near chart edges)
@@ -69,7 +71,7 @@ def bake_inputs(bpy, ob, requests: dict[int, list[Request]], uv_map: str | None,
     saved = _Saved(bpy, sc, view_layer, ob)
     out = {}
     try:
-        _setup_render(sc, samples)
+        configure_cycles(sc, samples)
         kinds = sorted({r.kind for reqs in requests.values() for r in reqs})
         for kind in kinds:
             images, temp, shared = {}, [], {}
@@ -103,7 +105,7 @@ def bake_inputs(bpy, ob, requests: dict[int, list[Request]], uv_map: str | None,
                 slot.material = m
                 if req is not None and src is not None and owner == s:
                     images[s] = (img, req)
-            _select_only(view_layer, ob)
+            select_only(view_layer, [ob])
             btype = "DIFFUSE" if kind == "Diffuse Color" else "EMIT"
             extra = {"pass_filter": {"COLOR"}} if btype == "DIFFUSE" else {}
             result = bpy.ops.object.bake(type=btype, margin=FALLBACK_MARGIN, margin_type="EXTEND",
@@ -198,41 +200,9 @@ def _target(m, img) -> None:
     nt.nodes.active = node
 
 
-def _select_only(view_layer, ob) -> None:
-    for o in view_layer.objects:
-        o.select_set(False)
-    ob.hide_viewport = False
-    ob.hide_select = False
-    ob.hide_set(False)
-    ob.select_set(True)
-    view_layer.objects.active = ob
-
-
-def _setup_render(sc, samples: int) -> None:
-    sc.render.engine = "CYCLES"
-    cy = sc.cycles
-    cy.device = "CPU"
-    cy.samples = int(samples)
-    cy.use_adaptive_sampling = False
-    cy.use_denoising = False
-    cy.seed = 0
-    b = sc.render.bake
-    b.use_clear = True
-    b.use_selected_to_active = False
-    b.target = "IMAGE_TEXTURES"
-    b.use_pass_direct = False
-    b.use_pass_indirect = False
-    b.use_pass_color = True
-
-
 class _Saved:
     """What the fallback changes, to put back: slot materials, selection, visibility, the
     render and bake settings."""
-
-    _RENDER = (("render", "engine"), ("cycles", "device"), ("cycles", "samples"),
-               ("cycles", "use_adaptive_sampling"), ("cycles", "use_denoising"), ("cycles", "seed"))
-    _BAKE = ("use_clear", "use_selected_to_active", "target", "use_pass_direct", "use_pass_indirect",
-             "use_pass_color", "margin")
 
     def __init__(self, bpy, sc, view_layer, ob):
         self.sc, self.view_layer, self.ob = sc, view_layer, ob
@@ -240,8 +210,7 @@ class _Saved:
         self.selected = [o for o in view_layer.objects if o.select_get()]
         self.active = view_layer.objects.active
         self.vis = (ob.hide_viewport, ob.hide_select, ob.hide_get())
-        self.render = [(grp, attr, getattr(getattr(sc, grp), attr)) for grp, attr in self._RENDER]
-        self.bake = [(attr, getattr(sc.render.bake, attr)) for attr in self._BAKE]
+        self.settings = saved_settings(sc)
 
     def restore(self) -> None:
         ob = self.ob
@@ -253,7 +222,4 @@ class _Saved:
         self.view_layer.objects.active = self.active
         ob.hide_viewport, ob.hide_select = self.vis[0], self.vis[1]
         ob.hide_set(self.vis[2])
-        for grp, attr, v in self.render:
-            setattr(getattr(self.sc, grp), attr, v)
-        for attr, v in self.bake:
-            setattr(self.sc.render.bake, attr, v)
+        restore_settings(self.sc, self.settings)

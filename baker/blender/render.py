@@ -27,7 +27,8 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import BlenderError, InputError
-from .cycles import (_configure_cycles, _reduced_material)
+from .cycles import _reduced_material
+from .cycles_setup import configure_cycles
 from .extract import (BAKE_PROP, GEOMETRY_TYPES, LIGHTMAP_UV, open_blend,
                       quiet_stdout, render_visible_objects)
 
@@ -82,7 +83,7 @@ def render_cameras(blend_path, mode: str, *, lightmaps: list[str | Path] | None 
             _diffuse_materials(bpy, visible)
         else:
             passes = "diffuse"
-        _configure_cycles(sc, samples, seed, threads, bounces)
+        configure_cycles(sc, samples, seed, threads, bounces)
         if denoise and materials == "diffuse":
             sc.cycles.use_denoising = True
             sc.cycles.denoiser = "OPENIMAGEDENOISE"
@@ -107,7 +108,7 @@ def render_cameras(blend_path, mode: str, *, lightmaps: list[str | Path] | None 
         world.use_nodes = False
         world.color = (0.0, 0.0, 0.0)
         sc.world = world
-        _configure_cycles(sc, samples, seed, threads, 0)
+        configure_cycles(sc, samples, seed, threads, 0)
     r = sc.render
     W0 = max(1, int(r.resolution_x * r.resolution_percentage / 100))
     H0 = max(1, int(r.resolution_y * r.resolution_percentage / 100))

@@ -17,6 +17,7 @@ in their order, for the local reduction.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import hashlib
 import pickle
@@ -120,53 +121,34 @@ class Farm:
                       s0=int(s0), n=int(n), per_batch=int(per_batch), settings=settings,
                       split=film.direct is not None)
         starts = iter(range(0, len(texels), step))
-        pending: dict = {}
         self.counts["rounds"] += 1
         self.counts["batches"] += batches
 
         def submit():
             c0 = next(starts, None)
             if c0 is None:
-                return False
+                return None
             t = time.perf_counter()
             tex = texels[c0:c0 + step]
             spec = ChunkSpec(tex=tex, keys=sampler.keys[tex], texels=points.texels(tex), **common)
             key = f"baker-chunk-{self.tag}-{self.counts['chunks']}"
             self.counts["chunks"] += 1
             self.counts["sent_bytes"] += spec.nbytes()
-            pending[self.client.submit(worker.run_chunk, spec, key=key, pure=False)] = tex
+            future = self.client.submit(worker.run_chunk, spec, key=key, pure=False)
             self.client_seconds += time.perf_counter() - t
-            return True
+            return future, tex
 
-        try:
-            while len(pending) < WINDOW_PER_THREAD * threads and submit():
-                pass
-            last = time.monotonic()
-            while pending:
-                if cancel is not None and cancel():
-                    raise Cancelled("the bake was cancelled", fix="earlier outputs are unchanged")
-                done = self._finished(pending)
-                if not done:
-                    last = self._check_stalled(last)
-                    continue
-                last = time.monotonic()
-                for f in done:
-                    tex = pending.pop(f)
-                    part = self._result(f)
-                    t = time.perf_counter()
-                    merge(film, tex, part.film)
-                    integ._count(part.rays)
-                    self.counts["received_bytes"] += part.nbytes()
-                    self.chunk_seconds.append(part.seconds)
-                    self.workers_used.add(part.pid)
-                    f.release()
-                    self.client_seconds += time.perf_counter() - t
-                    if progress is not None:
-                        progress(len(tex) * n)
-                    submit()
-        except BaseException:
-            self.client.cancel(list(pending))
-            raise
+        with contextlib.closing(self._completed(submit, cancel, WINDOW_PER_THREAD * threads)) as finished:
+            for tex, part in finished:
+                t = time.perf_counter()
+                merge(film, tex, part.film)
+                integ._count(part.rays)
+                self.counts["received_bytes"] += part.nbytes()
+                self.chunk_seconds.append(part.seconds)
+                self.workers_used.add(part.pid)
+                self.client_seconds += time.perf_counter() - t
+                if progress is not None:
+                    progress(len(tex) * n)
 
     def _radiosity_for(self, integ) -> tuple[str, str]:
         """(digest, name) of the radiosity bundle (texel sets, settings, patch size: what a
@@ -190,7 +172,6 @@ class Farm:
         fb_key = np.asarray(integ.fb_key, np.int64)
         threads = self.threads()
         todo = iter(enumerate(chunks))
-        pending: dict = {}
         ready: dict = {}
         nxt = 0
         self.counts["rounds"] += 1
@@ -198,7 +179,7 @@ class Farm:
         def submit():
             item = next(todo, None)
             if item is None:
-                return False
+                return None
             i, (lo, hi) = item
             spec = worker.RowsSpec(digest=self.digest, scene=self.scene, radiosity=digest, name=name,
                                    fb_key=fb_key, keys=np.asarray(sampler.keys[lo:hi], np.int64),
@@ -206,20 +187,37 @@ class Farm:
             key = f"baker-rows-{self.tag}-{self.counts['chunks']}"
             self.counts["chunks"] += 1
             self.counts["sent_bytes"] += spec.nbytes()
-            pending[self.client.submit(worker.run_rows, spec, key=key, pure=False)] = i
-            return True
+            return self.client.submit(worker.run_rows, spec, key=key, pure=False), i
+
+        with contextlib.closing(self._completed(submit, cancel, WINDOW_PER_THREAD * threads)) as finished:
+            for i, part in finished:
+                self.counts["radiosity_rays"] += part.pop("rays_traced")
+                self.chunk_seconds.append(part.pop("seconds"))
+                self.workers_used.add(part.pop("pid"))
+                self.counts["received_bytes"] += sum(a.nbytes for a in _arrays(part))
+                ready[i] = part
+                while nxt in ready:
+                    yield ready.pop(nxt)
+                    nxt += 1
+
+    def _completed(self, submit, cancel, window: int):
+        """Run the tasks ``submit()`` makes (each call -> (future, tag), or None when none is
+        left), ``window`` of them in flight; yield (tag, result) as each finishes, in finishing
+        order, and submit the next. cancel() is asked every POLL_SECONDS; on an error, a cancel
+        or the caller closing this generator, the tasks in flight are cancelled."""
+        pending: dict = {}
+
+        def more() -> bool:
+            item = submit()
+            if item is not None:
+                pending[item[0]] = item[1]
+            return item is not None
 
         try:
-            while len(pending) < WINDOW_PER_THREAD * threads and submit():
+            while len(pending) < window and more():
                 pass
             last = time.monotonic()
-            while pending or ready:
-                while nxt in ready:
-                    part = ready.pop(nxt)
-                    nxt += 1
-                    yield part
-                if not pending:
-                    continue
+            while pending:
                 if cancel is not None and cancel():
                     raise Cancelled("the bake was cancelled", fix="earlier outputs are unchanged")
                 done = self._finished(pending)
@@ -228,15 +226,11 @@ class Farm:
                     continue
                 last = time.monotonic()
                 for f in done:
-                    i = pending.pop(f)
-                    part = self._result(f)
+                    tag = pending.pop(f)
+                    result = self._result(f)
                     f.release()
-                    self.counts["radiosity_rays"] += part.pop("rays_traced")
-                    self.chunk_seconds.append(part.pop("seconds"))
-                    self.workers_used.add(part.pop("pid"))
-                    self.counts["received_bytes"] += sum(a.nbytes for a in _arrays(part))
-                    ready[i] = part
-                    submit()
+                    yield tag, result
+                    more()
         except BaseException:
             self.client.cancel(list(pending))
             raise

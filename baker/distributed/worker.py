@@ -224,16 +224,12 @@ def hold(data: bytes) -> bytes:
 
 
 def chunk_sampler(spec: ChunkSpec) -> TexelSampler:
-    """The round's `TexelSampler` on the chunk's texels: their keys and per-texel shifts at
-    their render indices (the kernels index both by render index), the other rows zero and
-    never read (np.zeros maps untouched pages lazily, so N rows cost only the chunk's)."""
-    own = TexelSampler(spec.keys, spec.num_samples, spec.dims, spec.seed)
-    s = copy.copy(own)
-    s.keys = np.zeros(spec.num_texels, np.int64)
-    s.keys[spec.tex] = own.keys
-    s.shift = np.zeros((spec.num_texels,) + own.shift.shape[1:], own.shift.dtype)
-    s.shift[spec.tex] = own.shift
-    return s
+    """The round's `TexelSampler` on the chunk's texels (`TexelSampler.subset`): their keys at
+    their render indices (the kernels index keys by render index; the other rows are zero and
+    never read, and np.zeros maps untouched pages lazily), shifts made for the chunk alone."""
+    keys = np.zeros(spec.num_texels, np.int64)
+    keys[spec.tex] = spec.keys
+    return TexelSampler(keys, spec.num_samples, spec.dims, spec.seed).subset(spec.tex)
 
 
 def run_chunk(spec: ChunkSpec) -> ChunkResult:
