@@ -105,36 +105,23 @@ class _Object:
         draw_object(self.layout, context)
 
 
-class RENDER_PT_baker(_Lightmaps, bpy.types.Panel):
-    bl_space_type, bl_region_type, bl_context = "PROPERTIES", "WINDOW", "render"
+# where the panels are: Properties > Render, and the 3D Viewport's sidebar tab
+PLACES = {
+    "RENDER": {"bl_space_type": "PROPERTIES", "bl_region_type": "WINDOW", "bl_context": "render"},
+    "VIEW3D": {"bl_space_type": "VIEW_3D", "bl_region_type": "UI", "bl_category": "Lightmaps"},
+}
 
 
-class RENDER_PT_baker_advanced(_Advanced, bpy.types.Panel):
-    bl_space_type, bl_region_type, bl_context = "PROPERTIES", "WINDOW", "render"
-    bl_parent_id = "RENDER_PT_baker"
+def _panels(prefix: str, place: dict) -> tuple:
+    """The panel classes at one place: ``{prefix}_PT_baker`` and its sub-panels ``_advanced``
+    and ``_object`` (Blender takes a panel's id from its class name)."""
+    main = f"{prefix}_PT_baker"
+    return (type(main, (_Lightmaps, bpy.types.Panel), dict(place)),
+            type(f"{main}_advanced", (_Advanced, bpy.types.Panel), dict(place, bl_parent_id=main)),
+            type(f"{main}_object", (_Object, bpy.types.Panel), dict(place, bl_parent_id=main)))
 
 
-class RENDER_PT_baker_object(_Object, bpy.types.Panel):
-    bl_space_type, bl_region_type, bl_context = "PROPERTIES", "WINDOW", "render"
-    bl_parent_id = "RENDER_PT_baker"
-
-
-class VIEW3D_PT_baker(_Lightmaps, bpy.types.Panel):
-    bl_space_type, bl_region_type, bl_category = "VIEW_3D", "UI", "Lightmaps"
-
-
-class VIEW3D_PT_baker_advanced(_Advanced, bpy.types.Panel):
-    bl_space_type, bl_region_type, bl_category = "VIEW_3D", "UI", "Lightmaps"
-    bl_parent_id = "VIEW3D_PT_baker"
-
-
-class VIEW3D_PT_baker_object(_Object, bpy.types.Panel):
-    bl_space_type, bl_region_type, bl_category = "VIEW_3D", "UI", "Lightmaps"
-    bl_parent_id = "VIEW3D_PT_baker"
-
-
-CLASSES = (RENDER_PT_baker, RENDER_PT_baker_advanced, RENDER_PT_baker_object,
-           VIEW3D_PT_baker, VIEW3D_PT_baker_advanced, VIEW3D_PT_baker_object)
+CLASSES = tuple(c for prefix, place in PLACES.items() for c in _panels(prefix, place))
 
 
 def register():
