@@ -529,29 +529,43 @@ def trace_photons(tracer, photons: Photons, settings: TraceSettings, rng, deposi
     depth = np.zeros(len(org), np.int64)
     spec = np.ones(len(org), bool)
     first = np.zeros(len(org), bool)
+    travel = np.zeros(len(org))  # distance from the emitter of photons not yet scattered
     rays = 0
     while len(org):
         tri, t, hu, hv = tracer.accel.intersect(org.astype(np.float32), d.astype(np.float32))
         rays += len(org)
         hit = np.flatnonzero(tri >= 0)
-        org, d, beta, depth, spec, first, analytic, throughput, soft = (
-            x[hit] for x in (org, d, beta, depth, spec, first, analytic, throughput, soft))
+        org, d, beta, depth, spec, first, analytic, throughput, soft, travel = (
+            x[hit] for x in (org, d, beta, depth, spec, first, analytic, throughput, soft, travel))
         tri = tri[hit].astype(np.int64)
         t = t[hit].astype(np.float64)
         bary = np.column_stack([hu[hit], hv[hit]]).astype(np.float64)
         if not len(tri):
             break
+        # cut-outs: a photon crosses a surface unscattered with probability 1 - alpha there;
+        # it arrives all the same (the texel stores the light reaching it, whatever its alpha)
+        cross = tracer.crossing(tri, bary, rng)
+        beta_soft = beta  # the soft falloff is the first receiver's: crossing photons keep theirs
         first_soft = soft > 0
         if first_soft.any():
-            beta[first_soft] *= (t[first_soft] ** 2 / (t[first_soft] ** 2 + soft[first_soft]))[:, None]
-            soft = np.zeros(len(tri))
+            beta_soft = beta.copy()
+            dist = travel[first_soft] + t[first_soft]
+            beta_soft[first_soft] *= (dist ** 2 / (dist ** 2 + soft[first_soft]))[:, None]
         pos = org + d * t[:, None]
         wi = -d
         ng_w = tracer.geo_normals[tri]
         ns_w = tracer.shading_normal(tri, bary)
         cg = np.einsum("ij,ij->i", ng_w, wi)
-        deposit(Arrivals(tri, bary, pos, beta, wi, depth, spec, first, analytic))
+        deposit(Arrivals(tri, bary, pos, beta_soft, wi, depth, spec, first, analytic))
+        crossed = None
+        if cross is not None and cross.any():
+            c = np.flatnonzero(cross)
+            crossed = (tracer.accel.offset_origins(pos[c], ng_w[c], d[c]).astype(np.float64), d[c], beta[c],
+                       throughput[c], depth[c], spec[c], first[c], soft[c], travel[c] + t[c], analytic[c])
+        beta = beta_soft
         go = depth < settings.bounces
+        if cross is not None:
+            go &= ~cross
         # the path tracer's frame at a later vertex: ng towards the arrival, ns on its side
         flip = cg < 0
         ng = np.where(flip[:, None], -ng_w, ng_w)
@@ -560,7 +574,7 @@ def trace_photons(tracer, photons: Photons, settings: TraceSettings, rng, deposi
         c_g = np.abs(cg)
         go &= (c_s > 0) & (c_g > 0)
         k = np.flatnonzero(go)
-        if not k.size:
+        if not k.size and crossed is None:
             break
         u = rng.random((k.size, 4))
         new_d, w, is_spec, through = tracer.scatter(tri[k], bary[k], wi[k], ng[k], ns[k], cg[k] > 0,
@@ -581,7 +595,11 @@ def trace_photons(tracer, photons: Photons, settings: TraceSettings, rng, deposi
         d, beta, throughput = new_d[alive], beta_k[alive], thr[alive]
         first = np.where(depth[k] == 0, is_spec, first[k])[alive]
         depth, spec, soft = dk[alive], (spec[k] & is_spec)[alive], np.zeros(alive.size)
-        analytic = analytic[k[alive]]
+        analytic, travel = analytic[k[alive]], np.zeros(alive.size)
+        if crossed is not None:
+            org, d, beta, throughput, depth, spec, first, soft, travel, analytic = (
+                np.concatenate([a, b]) for a, b in zip(
+                    (org, d, beta, throughput, depth, spec, first, soft, travel, analytic), crossed))
     return rays
 
 
@@ -603,6 +621,24 @@ class Tracer:
         self.albedo = Albedo(scene)
         self.table = material_table(scene.materials)
         self.lambert = np.array([is_lambertian(m) for m in scene.materials] or [True])
+        self.surf = None  # the kernels' surface table, for alpha lookups (cut-out scenes only)
+        if any(m.alpha < 1.0 or m.alpha_texture >= 0 for m in scene.materials):
+            from ..shading import surface_table
+
+            self.surf = surface_table(scene, accel.geo_normals)
+
+    def crossing(self, tri, bary, rng):
+        """(M,) bool: photons arriving at (tri (M,), bary (M,2)) cross the surface there (a
+        uniform from ``rng`` >= its alpha), or None in a scene without cut-outs (no numbers
+        drawn, so such scenes trace the photons they always did)."""
+        if self.surf is None:
+            return None
+        from .fast_path import alpha_values
+
+        alpha = np.empty(len(tri))
+        alpha_values(np.asarray(tri, np.int64), bary[:, 0].astype(np.float32), bary[:, 1].astype(np.float32),
+                     self.surf, alpha)
+        return rng.random(len(tri)) >= alpha
 
     def shading_normal(self, tri, bary):
         from ..shading import shading_normal
