@@ -53,8 +53,9 @@ tiles, so its memory stays about this (its own use is ~540 bytes per pixel: 1.5 
 _FILTER: dict = {}  # the one OIDN device and RTLightmap filter, made on first use
 
 
-def _oidn(image: np.ndarray) -> np.ndarray:
-    """(H,W,3) float32: OpenImageDenoise's RTLightmap filter (HDR, high quality) on ``image``."""
+def _oidn(image: np.ndarray, directional: bool = False) -> np.ndarray:
+    """(H,W,3) float32: OpenImageDenoise's RTLightmap filter (high quality) on ``image``: HDR
+    values, or with ``directional`` normalised directional coefficients in [-1, 1]."""
     try:
         import pyoidn
         from pyoidn.device import Device
@@ -79,6 +80,7 @@ def _oidn(image: np.ndarray) -> np.ndarray:
         flt.set_image("output", out, pyoidn.OIDN_FORMAT_FLOAT3)
         flt.set_quality(pyoidn.OIDN_QUALITY_HIGH)
         flt.set_int("maxMemoryMB", OIDN_MEMORY_MB)
+        flt.set_bool("directional", bool(directional))
         flt.commit()
         _check(dev)
         flt.execute()
@@ -344,3 +346,35 @@ def denoise_split(direct: np.ndarray, direct_var: np.ndarray, indirect: np.ndarr
     if rings:
         out, _ = dilate(out, filled, rings)
     return out
+
+
+def denoise_sh(l00: np.ndarray, l00_var: np.ndarray | None, band1: np.ndarray, filled: np.ndarray,
+               rings: int = 4) -> np.ndarray:
+    """Denoise one atlas's L1 SH (`baker.sh`) as OpenImageDenoise does directional lightmaps:
+    L00 as a lightmap (`_filtered`: the filter, blended with the raw bake by its variance, its
+    energy kept per chart), and the band-1 coefficients normalised by L00, a = L1m / (sqrt(3)
+    L00) in [-1, 1] (the bound of any incident radiance), through the filter's directional
+    mode; then L1m = sqrt(3) L00 a.
+
+    l00: (H,W,3) float32 raw L00, gutters dilated; l00_var: (H,W,3) its variance of the mean,
+    or None; band1: (H,W,3,3) raw L1-1, L10, L11 (ACN order, RGB last), dilated; filled: (H,W)
+    bool baked texels; rings: gutter rings dilated afterwards. Returns (H,W,4,3) float32."""
+    from .post import dilate
+
+    filled = np.asarray(filled, bool)
+    s3 = np.sqrt(3.0)
+    raw00 = np.maximum(np.nan_to_num(np.asarray(l00, np.float64)), 0.0)
+    b1 = np.nan_to_num(np.asarray(band1, np.float64))
+    ratio = np.clip(np.where(raw00[:, :, None, :] > 0, b1 / (s3 * np.where(raw00 > 0, raw00, 1.0)[:, :, None, :]),
+                             0.0), -1.0, 1.0)
+    den00 = _filtered(l00, filled, l00_var)
+    out = np.zeros(l00.shape[:2] + (4, 3), np.float32)
+    out[:, :, 0] = den00
+    for m in range(3):
+        a = np.clip(_oidn(ratio[:, :, m].astype(np.float32), directional=True), -1.0, 1.0)
+        out[:, :, 1 + m] = np.where(filled[:, :, None], s3 * den00 * a, 0.0)
+    if rings:
+        flat, _ = dilate(out.reshape(out.shape[0], out.shape[1], 12), filled, rings)
+        out = flat.reshape(out.shape)
+    return out
+

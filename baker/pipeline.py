@@ -235,9 +235,10 @@ def integrate(ctx: Context) -> Integrated:
 
 
 def denoise(integrated: Integrated) -> Denoised:
-    """Each atlas denoised the way its integrator chose; the raw images kept beside."""
-    return Denoised([a.denoise() for a in integrated.atlases],
-                    raw=[a.image for a in integrated.atlases])
+    """Each atlas denoised the way its integrator chose, its extra atlases too where it gives a
+    way; the raw images kept beside."""
+    return Denoised([a.denoise() for a in integrated.atlases], raw=[a.image for a in integrated.atlases],
+                    extras=[a.extra if a.denoise_extra is None else a.denoise_extra() for a in integrated.atlases])
 
 
 def post(source, out_dir: Path | None, ctx: Context, integrated: Integrated, denoised: Denoised,
@@ -274,19 +275,17 @@ def post(source, out_dir: Path | None, ctx: Context, integrated: Integrated, den
     return BakeResult(out_dir, ctx.scene, ctx.atlas, lightmaps, manifest, ctx.texel_sets,
                       [a.film for a in atlases], variances=[a.variance for a in atlases],
                       raw=denoised.raw, transport=integrated.transport, stitch=stitch,
-                      extras=extra_atlases(ctx, atlases))
+                      extras=extra_atlases(ctx, [a.extra for a in atlases] if denoised.extras is None
+                                           else denoised.extras))
 
 
-def extra_atlases(ctx: Context, atlases: list) -> list[dict]:
-    """Per atlas the integrator's extra atlases (`AtlasResult.extra`), each with the lightmap's
-    dilation guarantee (`post.guarantee`; not denoised, not stitched)."""
+def extra_atlases(ctx: Context, extras: list) -> list[dict]:
+    """Per atlas the extra atlases (``extras``: file name -> (H,W,3) float32 dicts), each with
+    the lightmap's dilation guarantee (`post.guarantee`; not seam-stitched)."""
     from .post import guarantee
 
-    out = []
-    for a, tx in zip(atlases, ctx.texel_sets):
-        extra = getattr(a, "extra", None) or {}
-        out.append({name: guarantee([img], [tx], ctx.cfg.dilate)[0] for name, img in extra.items()})
-    return out
+    return [{name: guarantee([img], [tx], ctx.cfg.dilate)[0] for name, img in (extra or {}).items()}
+            for extra, tx in zip(extras, ctx.texel_sets)]
 
 
 def scene_view(source, cfg: BakeSettings):

@@ -203,7 +203,7 @@ SETTINGS: tuple[Setting, ...] = (
             "directional lightmaps too: per texel the L1 spherical harmonics of the incident "
             "radiance (`lightmap_00_sh0.exr` .. `_sh3.exr`) and, derived from them, the dominant "
             "direction with ambient and directional colours (`_direction`, `_ambient`, "
-            "`_directional.exr`), for normal-mapped shading; raw, not denoised; convention and "
+            "`_directional.exr`), for normal-mapped shading; denoised with the lightmap; convention and "
             "shader formulas in docs/directional.md", methods=("path",)),
     Setting("allow_external_files", bool, False,
             "let a `.blend` read images from outside its own folder (refused by default: a "

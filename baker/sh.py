@@ -46,6 +46,9 @@ CONVENTION = {
                            "directional = 0.325735 (L1 . d) per channel",
     "denoised": False,
 }
+DENOISED = ("L00 as the lightmap (OpenImageDenoise's RTLightmap filter, blended with the raw bake by "
+            "its variance); band 1 as L1m / (sqrt(3) L00), in [-1, 1], through the filter's directional "
+            "mode, times sqrt(3) L00")  # the manifest's directional.denoised in a denoised bake
 
 
 def basis(dirs: np.ndarray) -> np.ndarray:

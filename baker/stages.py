@@ -105,6 +105,8 @@ class AtlasResult:
               its inputs (the path tracer denoises its direct and indirect parts apart)
     extra:    more atlases of the same texels to write beside it, file name -> (H,W,3) float32
               (a directional bake's SH, `baker.sh`); the integrator's manifest names them
+    denoise_extra: () -> the extra atlases denoised (same names), or None: a denoised bake
+              writes them raw
     """
 
     image: object
@@ -112,6 +114,7 @@ class AtlasResult:
     film: object
     denoise: Callable[[], object]
     extra: dict = field(default_factory=dict)
+    denoise_extra: Callable[[], dict] | None = None
 
 
 @dataclass
@@ -136,10 +139,13 @@ class Integrated:
 @dataclass
 class Denoised:
     """denoise: the lightmaps to write, (H,W,3) float32 per atlas, and the raw ones ([] when
-    the bake is not denoised: the lightmaps are the raw images)."""
+    the bake is not denoised: the lightmaps are the raw images); extras: per atlas the extra
+    atlases to write (`AtlasResult.extra`, denoised where the integrator can), or None: the
+    integrator's raw ones."""
 
     lightmaps: list
     raw: list
+    extras: list | None = None
 
 
 class Integrator(ABC):

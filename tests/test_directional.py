@@ -226,3 +226,37 @@ def test_normal_mapped_shading_beats_plain_lightmap(tmp_path):
     assert r["rmse_closed_form"] < 0.05, r
     assert r["sh_vs_l1_closed_form"] < 0.03, r  # the SH shade as these lights' L1 projection does
     assert r["rmse_sh"] < 0.7 * r["rmse_plain"], r
+
+
+def test_denoised_sh_is_closer_to_the_converged_sh_than_the_raw():
+    """A denoised directional bake (the default with --directional) denoises the SH too
+    (`denoise.denoise_sh`): on the Cornell box at 16 paths, against a 1024-path raw bake of the
+    same texels, each valid texel's relative error of L00 and of the band-1 vector (luminance):
+    the denoised maps' median below 0.7x the raw ones' (the ceiling texels beside the light,
+    1 cm below it, take a heavy-tailed share of any RMSE, hence medians), the mean L00 within
+    3 % of the reference's (the filter keeps L00's energy per chart), and the manifest says so."""
+    from baker.pipeline import bundled_scene
+
+    kw = dict(texels_per_unit=6, directional=True, seams=False, write=False, seed=3)
+    ref = baker.bake(bundled_scene(), samples=1024, denoise=False, **kw)
+    raw = baker.bake(bundled_scene(), samples=16, denoise=False, **kw)
+    den = baker.bake(bundled_scene(), samples=16, **kw)
+    assert den.manifest["directional"]["denoised"] and not raw.manifest["directional"]["denoised"]
+    tx = ref.texels[0]
+    px = tx.pixel[tx.valid]
+    names = ref.manifest["directional"]["atlases"][0]["sh"]
+
+    def coefficients(res):
+        sh = np.stack([res.extras[0][n].reshape(-1, 3)[px] for n in names], axis=1)  # (V,4,3)
+        return sh[:, 0] @ SH.LUMA, SH.l1_vector(sh) @ SH.LUMA  # (V,), (V,3)
+
+    r00, r1 = coefficients(ref)
+    errors = {}
+    for name, res in (("raw", raw), ("denoised", den)):
+        c00, c1 = coefficients(res)
+        errors[name] = (np.median(np.abs(c00 - r00) / r00),
+                        np.median(np.linalg.norm(c1 - r1, axis=1) / np.linalg.norm(r1, axis=1)))
+        assert abs(c00.mean() / r00.mean() - 1) < 0.03, (name, c00.mean(), r00.mean())
+    print(errors)
+    assert errors["denoised"][0] < 0.7 * errors["raw"][0], errors
+    assert errors["denoised"][1] < 0.7 * errors["raw"][1], errors

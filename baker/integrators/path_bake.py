@@ -64,15 +64,16 @@ class PathBake(Integrator):
                 image=atlas_image(tx, film.mean(), cfg.dilate),
                 variance=atlas_image(tx, film.variance_of_mean()), film=film,
                 denoise=partial(_denoise_split, tx, film, gain, cfg.dilate),
-                extra=directional_atlases(i, tx, film, cfg.dilate) if directional else {}))
+                extra=directional_atlases(i, tx, directional_sh(film), cfg.dilate) if directional else {},
+                denoise_extra=partial(_denoise_directional, i, tx, film, cfg.dilate) if directional else None))
         stats = {"guide_cells": integ.guide.cells if integ.guide is not None else 0}
         if gains:
             stats["direct_variance_gain"] = [round(g, 3) for g in gains]
         manifest = {}
         if directional:
-            from ..sh import CONVENTION
+            from ..sh import CONVENTION, DENOISED
 
-            manifest["directional"] = dict(CONVENTION, atlases=[
+            manifest["directional"] = dict(CONVENTION, denoised=DENOISED if cfg.denoise else False, atlases=[
                 {"index": i, **directional_files(i)} for i in range(len(atlases))])
         return Integrated(atlases, rays=integ.rays, stats=stats, manifest=manifest)
 
@@ -90,12 +91,12 @@ def directional_sh(film) -> "np.ndarray":
     return film.extra_mean(12).reshape(-1, 4, 3)
 
 
-def directional_atlases(i: int, tx, film, rings: int) -> dict:
-    """Atlas i's directional atlases, file name -> (H,W,3) float32: the four SH coefficients,
-    the dominant direction, the ambient and directional colours (`baker.sh.dominant`)."""
+def directional_atlases(i: int, tx, sh, rings: int) -> dict:
+    """Atlas i's directional atlases from its valid texels' SH (V,4,3), file name -> (H,W,3)
+    float32: the four SH coefficients, the dominant direction, the ambient and directional
+    colours (`baker.sh.dominant`)."""
     from ..sh import dominant
 
-    sh = directional_sh(film)
     direction, ambient, strength = dominant(sh)
     names = directional_files(i)
     out = {name: atlas_image(tx, sh[:, j], rings) for j, name in enumerate(names["sh"])}
@@ -103,6 +104,17 @@ def directional_atlases(i: int, tx, film, rings: int) -> dict:
     out[names["ambient"]] = atlas_image(tx, ambient, rings)
     out[names["directional"]] = atlas_image(tx, strength, rings)
     return out
+
+
+def _denoise_directional(i: int, tx, film, rings: int) -> dict:
+    """Atlas i's directional atlases from its SH denoised (`denoise.denoise_sh`)."""
+    from ..denoise import denoise_sh
+
+    sh = directional_sh(film)
+    var = film.extra_variance_of_mean(12).reshape(-1, 4, 3)
+    den = denoise_sh(atlas_image(tx, sh[:, 0], rings), atlas_image(tx, var[:, 0]),
+                     np.stack([atlas_image(tx, sh[:, j], rings) for j in (1, 2, 3)], axis=2), tx.valid_mask(), 0)
+    return directional_atlases(i, tx, den.reshape(-1, 4, 3)[tx.pixel[tx.valid]].astype(np.float64), rings)
 
 
 def _denoise_split(tx, film, gain: float, rings: int):
