@@ -29,10 +29,14 @@ reference for an unbounded bake uses it too."""
 
 # denoised, the Cornell box is within 2.0 % RMSE of a converged Cycles bake at 128 paths (64 give
 # 2.5 %); 128 also has the least error^2 x time on the props floor and the room (96 and 64 paths:
-# props 2.35 / 2.86 %, room 4.1 / 4.9 %); radiosity gets 2.4 % at 64 rays; the photon method is
+# props 2.35 / 2.86 %, room 4.1 / 4.9 %); radiosity gets 2.4 % at 64 rays; path+caustics is
 # the path tracer plus caustic photons (the same paths); light tracing: photons per texel, at
-# the path tracer's count (about 5x its noise power per sample on the Cornell box)
-DEFAULT_SAMPLES = {"path": 128, "radiosity": 64, "photon": 128, "light": 128}
+# the path tracer's count (about 5x its noise power per sample on the Cornell box); the photon
+# maps: next-event samples, gather rays and photons per texel, at 128 as the path tracer (their
+# noise at 128 is the path tracer's at ~512 on the Cornell box, docs/light_tracing.md); auto:
+# what it chooses runs at the path tracer's count
+DEFAULT_SAMPLES = {"path": 128, "radiosity": 64, "photon": 128, "light": 128, "path+caustics": 128, "auto": 128,
+                   "bdpt": 32}  # bdpt: texel subpaths per texel (each with a light subpath; docs/bdpt.md)
 FALLBACK_SAMPLES = 64  # a method without an entry in DEFAULT_SAMPLES
 PATH_SAMPLES_MAX = 1 << 20
 ENCODINGS = ("rgbm", "logluv")  # == baker.encode.ENCODERS (tests/test_encode.py)
@@ -93,8 +97,12 @@ SETTINGS: tuple[Setting, ...] = (
     Setting("method", str, "path",
             "`path` (the path tracer), `radiosity` (Monte Carlo form factors, see "
             "[Radiosity](#radiosity-and-relighting); saves its transport for `baker relight`), "
-            "`light` (light tracing into the lightmap) or `photon` (the path tracer plus a caustic "
-            "photon map for light through glass and off mirrors; see docs/light_tracing.md)",
+            "`light` (light tracing into the lightmap), `photon` (photon maps: next-event estimation, "
+            "a caustic map and final gathering over a global map), `path+caustics` (the path tracer "
+            "plus a caustic photon map for light through glass and off mirrors), `bdpt` (bidirectional path "
+            "tracing: texel and light subpaths joined with MIS; docs/bdpt.md) or `auto` (`path`, or "
+            "`path+caustics` where a point, spot, sun or area light meets a mirror or glass material; "
+            "the manifest's `method` says which and why); see docs/light_tracing.md",
             choices=integrators.names),  # the registered integrators, read when asked
     Setting("samples", int, None,
             "paths per texel (the maximum with `--adaptive-error`); radiosity: rays per texel",

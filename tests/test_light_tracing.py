@@ -1,5 +1,6 @@
 """Light tracing into the lightmap (``--method light``): closed forms, the path tracer, and the
-caustic photon map.
+caustic photon map (``--method path+caustics``; the photon maps with final gathering,
+``--method photon``, are tests/test_photon_gather.py's).
 
 Every Monte Carlo assertion is a Z-test at fixed seeds with its significance in the comment,
 and a power guard (the standard error it can resolve) so that a test cannot pass by being too
@@ -116,9 +117,9 @@ def test_cornell_box_agrees_with_the_path_tracer():
     assert np.all(np.abs(d.sum(axis=0)) < 4 * se), f"light - path: {d.sum(axis=0) / total}"
 
 
-@pytest.mark.parametrize("method", ["light", "photon"])
+@pytest.mark.parametrize("method", ["light", "path+caustics"])
 def test_same_bytes_whatever_the_threads(method):
-    """Light tracing and the photon method are deterministic per seed, whatever --threads;
+    """Light tracing and the caustic photons are deterministic per seed, whatever --threads;
     another seed differs (the mirror scene below: diffuse and specular bounces)."""
     kw = dict(write=False, method=method, samples=8, texels_per_unit=8, denoise=False)
     a = baker.bake(_mirror_scene(), threads=1, **kw)
@@ -199,7 +200,7 @@ def _at_gather_points(r, tx):
 
 
 def test_caustic_photons_count_once_and_their_bias_shrinks():
-    """--method photon at one bounce: the path tracer gives the direct light (it never finds a
+    """--method path+caustics at one bounce: the path tracer gives the direct light (it never finds a
     point light through a mirror), the caustic photon map the mirror's caustic. Against the
     closed form, averaged over the map's gather points in each footprint (the estimate's
     limit), on the floor's inner texels:
@@ -214,7 +215,7 @@ def test_caustic_photons_count_once_and_their_bias_shrinks():
     sc = _mirror_scene()
     kw = dict(write=False, bounces=1, texels_per_unit=16, denoise=False)
     out = {}
-    for method, samples in (("path", 16), ("photon", 64), ("photon", 1024)):
+    for method, samples in (("path", 16), ("path+caustics", 64), ("path+caustics", 1024)):
         r = baker.bake(sc, method=method, samples=samples, seed=11, **kw)
         tx, f = r.texels[0], r.films[0]
         v = tx.valid
@@ -229,7 +230,7 @@ def test_caustic_photons_count_once_and_their_bias_shrinks():
         out[method, samples] = (err[c].sum() / caustic[c].sum(), np.sqrt(var[c].sum()) / caustic[c].sum(),
                                 err[outside].sum() / ref, np.sqrt(var[outside].sum()) / ref)
     assert out["path", 16][0] < -0.95  # the path tracer cannot see the bulb in the mirror
-    (_, _, b0, s0), (t1, ts1, b1, s1) = out["photon", 64], out["photon", 1024]
+    (_, _, b0, s0), (t1, ts1, b1, s1) = out["path+caustics", 64], out["path+caustics", 1024]
     assert abs(t1) < 4 * ts1, f"caustic at 1024 photons per texel: {t1:+.4f} +- {ts1:.4f}"
     assert ts1 < 0.015  # power
     assert b0 > 4 * s0, f"the blur at 64 photons per texel: {b0:+.4f} +- {s0:.4f}"
@@ -251,12 +252,13 @@ def test_sun_through_a_glass_slab():
     gets S (1 - F)^2 / pi (F = 0.04, Fresnel's at ior 1.5; the paths with internal reflections
     need four bounces) plus what the path tracer finds there itself (light off the sunlit floor
     through the slab). The path tracer alone cannot find the sun through the glass. Light
-    tracing, and the photon method (path tracer + caustic photons), against that: mean over
-    the texels under the slab at |Z| < 4, standard error below 1.5 % (power; F = 0 would be
-    +8.5 %)."""
+    tracing, the path tracer plus caustic photons, and the photon maps (the caustic map, and
+    the floor's light through the slab by final gathering) against that: mean over the texels
+    under the slab at |Z| < 4, standard error below 1.5 % (power; F = 0 would be +8.5 %)."""
     sc = _slab_scene()
     kw = dict(write=False, bounces=2, texels_per_unit=12, denoise=False)
     res = {m: baker.bake(sc, method=m, samples=s, seed=13, **kw) for m, s in (("path", 64), ("light", 256),
+                                                                               ("path+caustics", 128),
                                                                                ("photon", 128))}
     tx = res["path"].texels[0]
     v = tx.valid
@@ -267,11 +269,12 @@ def test_sun_through_a_glass_slab():
 
     def stats(m):
         f = res[m].films[0]
-        return f.mean()[under, 0].mean(), np.sqrt(f.variance_of_mean()[under, 0].sum()) / under.sum()
+        var = f.sum_variance(under)[0] if hasattr(f, "sum_variance") else f.variance_of_mean()[under, 0].sum()
+        return f.mean()[under, 0].mean(), np.sqrt(var) / under.sum()  # sum_variance: the maps' shared noise
 
     p, sp = stats("path")
     assert p < 0.05 * caustic
-    for m in ("light", "photon"):
+    for m in ("light", "path+caustics", "photon"):
         x, sx = stats(m)
         se = np.hypot(sx, sp)
         assert se < 0.015 * caustic

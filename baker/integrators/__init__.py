@@ -14,7 +14,10 @@ REGISTRY: dict[str, object] = {
     "radiosity": "baker.integrators.radiosity_bake:RadiosityBake",
     "ao": "baker.integrators.ao_bake:AOBake",  # --pass ao
     "light": "baker.integrators.light_bake:LightBake",  # light tracing (docs/light_tracing.md)
-    "photon": "baker.integrators.photon_bake:PhotonBake",  # path tracing + caustic photons
+    "photon": "baker.integrators.photon_bake:PhotonBake",  # photon maps + final gather (docs/light_tracing.md)
+    "path+caustics": "baker.integrators.photon_bake:CausticBake",  # path tracing + caustic photons
+    "auto": "baker.integrators.auto_bake:AutoBake",  # chosen per scene, explained in the manifest
+    "bdpt": "baker.integrators.bdpt_bake:BDPTBake",  # bidirectional (docs/bdpt.md)
 }
 
 
