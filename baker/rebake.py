@@ -283,7 +283,12 @@ def bake(source, *, layout: dict, out: str | Path, selected=None,
         if chosen is not None:
             sel_obj = np.array([o.name in chosen for o in scene.objects], bool)
             sel_tri = sel_obj[scene.tri_object]
-            if getattr(cfg, "integrator", cfg.method) in SUBSET_SAFE:
+            method = getattr(cfg, "integrator", cfg.method)
+            if method == "auto":  # what it runs on this scene
+                from .integrators.auto_bake import choose
+
+                method = choose(full.scene, full.lights, cfg)[0]
+            if method in SUBSET_SAFE:
                 ctx = replace(full, texel_sets=[_subset(tx, sel_tri[tx.triangle]) for tx in full.texel_sets])
         with run.stage("bake"):
             integrated = pipeline.integrate(ctx)

@@ -38,6 +38,7 @@ reference for an unbounded bake uses it too."""
 DEFAULT_SAMPLES = {"path": 128, "radiosity": 64, "photon": 128, "light": 128, "path+caustics": 128, "auto": 128,
                    "bdpt": 32}  # bdpt: texel subpaths per texel (each with a light subpath; docs/bdpt.md)
 FALLBACK_SAMPLES = 64  # a method without an entry in DEFAULT_SAMPLES
+PATH_TRACER = ("path", "auto")  # the methods whose bake is the path tracer's where its options are asked for
 PATH_SAMPLES_MAX = 1 << 20
 ENCODINGS = ("rgbm", "logluv")  # == baker.encode.ENCODERS (tests/test_encode.py)
 
@@ -94,7 +95,7 @@ class Setting:
 
 
 SETTINGS: tuple[Setting, ...] = (
-    Setting("method", str, "path",
+    Setting("method", str, "auto",
             "`path` (the path tracer), `radiosity` (Monte Carlo form factors, see "
             "[Radiosity](#radiosity-and-relighting); saves its transport for `baker relight`), "
             "`light` (light tracing into the lightmap), `photon` (photon maps: next-event estimation, "
@@ -136,17 +137,17 @@ SETTINGS: tuple[Setting, ...] = (
     Setting("guide_depth", int, 0,
             "path vertices whose bounce may also aim straight at bright surfaces (the fireflies' "
             "source, e.g. a ceiling lit by a light 1 cm below it); unbiased either way, 0 turns "
-            "it off", metavar="N", methods=("path",)),
+            "it off", metavar="N", methods=PATH_TRACER),
     # guiding is off by default: measured at equal samples it makes the room's and the props'
     # bakes noisier and only the Cornell box's raw bake better (20 % vs 24 % RMSE, 2.38 % vs
     # 2.50 % denoised)
     Setting("adaptive_error", float, None,
             "adaptive sampling: a pilot of `--min-samples` paths sets how many each texel needs "
             "for a relative error F; the lightmap uses fresh paths only, so it stays unbiased",
-            shown="off", metavar="F", methods=("path",)),
+            shown="off", metavar="F", methods=PATH_TRACER),
     Setting("min_samples", int, 16,
             "samples every texel gets before adaptive sampling judges it", metavar="N",
-            methods=("path",)),
+            methods=PATH_TRACER),
     Setting("solver", str, "jacobi",
             "radiosity solver: `jacobi` (one bounce per iteration), `gauss-seidel` or "
             "`progressive` (progressive refinement)",
@@ -165,7 +166,7 @@ SETTINGS: tuple[Setting, ...] = (
             "`tcp://HOST:PORT` (a running `dask scheduler`); the same lightmap as a bake here, "
             "bit for bit (path tracing, radiosity's form factors, and on `tcp://` the unwrap); needs "
             "`pip install 'baker[dist]'` (see docs/distributed.md)",
-            shown="none (threads here)", metavar="ADDRESS", methods=("path", "radiosity")),
+            shown="none (threads here)", metavar="ADDRESS", methods=PATH_TRACER + ("radiosity",)),
     Setting("max_memory", float, None,
             "refuse bakes estimated (before any ray) to need more memory", shown="80 % of RAM",
             metavar="GB", scale=1e9),
@@ -212,7 +213,7 @@ SETTINGS: tuple[Setting, ...] = (
             "radiance (`lightmap_00_sh0.exr` .. `_sh3.exr`) and, derived from them, the dominant "
             "direction with ambient and directional colours (`_direction`, `_ambient`, "
             "`_directional.exr`), for normal-mapped shading; denoised with the lightmap; convention and "
-            "shader formulas in docs/directional.md", methods=("path",)),
+            "shader formulas in docs/directional.md", methods=PATH_TRACER),
     Setting("allow_external_files", bool, False,
             "let a `.blend` read images from outside its own folder (refused by default: a "
             "`.blend` is untrusted input; packed images and Blender's bundled data files always "
@@ -319,7 +320,7 @@ class BakeSettings:
         if self.light_selection not in strategies:
             bad("light_selection", f"unknown light selection {self.light_selection!r}",
                 f"use one of {', '.join(strategies)}", "E-SETTINGS")
-        if self.directional and self.integrator != "path":
+        if self.directional and self.integrator not in PATH_TRACER:
             bad("directional", f"directional lightmaps come from the path tracer, not {self.integrator!r}",
                 "use --method path (and --pass light) with --directional", "E-SETTINGS")
         if self.scheduler is not None:

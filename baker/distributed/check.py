@@ -11,7 +11,7 @@ from ..errors import SettingsError
 INSTALL = "pip install 'baker[dist]'"
 LOCAL = re.compile(r"local:(\d+)")
 REMOTE = re.compile(r"(tcp|tls)://\S+:\d+")
-METHODS = ("path", "radiosity")  # the integrators that run on a cluster
+METHODS = ("path", "auto", "radiosity")  # the integrators that run on a cluster (auto: the path tracer there)
 
 
 def have_dask() -> bool:
