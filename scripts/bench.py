@@ -2,6 +2,7 @@
 
     python scripts/bench.py [--scenes cornell,room,courtyard,props] [--methods path,radiosity]
                             [--samples N] [--quick] [--ref-samples N] [--no-cycles] [--json FILE]
+    python scripts/bench.py --scenes hard,bundled --methods all [--json FILE] [--markdown OUT.md]
     python scripts/bench.py --checks [--no-cycles] [--json FILE]
     python scripts/bench.py --table-from FILE.json [--markdown OUT.md]
     python scripts/bench.py --scaling [--texels N,N,..] [--triangles N,N,..] [--samples N] [--json FILE]
@@ -10,6 +11,15 @@
 (scene, method, baker s, rel. RMSE, Cycles s to that error, speedup, ray rate / raw embreex);
 ``--table-from FILE.json`` renders that table from the ``--json`` output of an earlier run
 (to stdout, or to ``--markdown``) without baking anything, so the docs' table is generated.
+
+``--methods all`` runs every registered integrator but ``ao`` (`bench_methods`: methods
+registered later are included), a method that fails gives a row with its error. ``--scenes``
+takes names and the groups ``bundled`` (the four of blend_files/), ``interiors`` and ``hard``:
+the hard-light scenes of issue 17 (`HARD`, make_blend_files.HARD_LIGHT), whose rows come from
+scripts/check_hard_light.py (`hard_scene`: the same bakes at the scene's texel density, the
+validator's bias and noise-corrected RMSE against its cached converged Cycles reference, and
+Cycles' time to each method's error from its ladder of sample counts; see its docstring),
+without the raw-Embree ratio.
 
 ``--scaling`` measures wall time, peak RSS and ray rates against texel count (64^2 to
 4 x 2048^2, at 10k triangles) and triangle count (1k to 1M, at 256^2 texels) on
@@ -26,7 +36,9 @@ skipped with --no-cycles).
 
 For each scene (blend_files/*.blend, built by scripts/make_blend_files.py), in one run:
 
-1. **baker**: one full bake per method (path tracer, radiosity), default settings (or
+1. **baker**: after an untimed warm-up bake of every method on a tiny scene (so that no timed
+   bake compiles kernels; ``--no-warmup`` skips it), one full bake per method (path tracer,
+   radiosity, or ``--methods``), default settings (or
    ``--samples``; denoised, as by default), written to a temporary folder with a fresh chart
    cache (a cold bake: xatlas unwraps every object; the Sobol tables, constants made once
    per machine like the compiled kernels, come from the user's cache): wall time of the
@@ -85,7 +97,21 @@ SCENES = {"cornell": "cornell_box", "room": "room_door_ajar", "courtyard": "cour
 # interiors lit mostly by indirect light (make_blend_files.INTERIORS), built into the cache
 INTERIORS = {"door": "two_rooms_door", "interior-window": "two_rooms_window",
              "window": "window_room", "uplit": "uplit_room"}
-ALL_SCENES = {**SCENES, **INTERIORS}
+# the hard-light scenes of issue 17 (make_blend_files.HARD_LIGHT), by their own names; ``hard``
+# is all of them. Their bakes and Cycles comparison are scripts/check_hard_light.py's
+# (`hard_scene`): its cached converged reference and Cycles' error ladder
+HARD = ("slit_2cm_area", "slit_5cm_point", "slit_10cm_area", "corner_area", "corner_point",
+        "caustics_area", "caustics_point")
+ALL_SCENES = {**SCENES, **INTERIORS, **{k: k for k in HARD}}
+SCENE_GROUPS = {"hard": HARD, "interiors": tuple(INTERIORS), "bundled": tuple(SCENES)}
+
+
+def bench_methods() -> tuple[str, ...]:
+    """The methods ``--methods all`` runs: every registered integrator but ``ao`` (a different
+    quantity), so that methods registered later are benchmarked too."""
+    from baker.integrators import names
+
+    return tuple(n for n in names() if n != "ao")
 
 
 def log(msg: str) -> None:
@@ -509,15 +535,45 @@ def scene_blend(key: str) -> Path:
     return blend
 
 
+def hard_scene(key: str, args) -> list[dict]:
+    """The rows of a hard-light scene: scripts/check_hard_light.py's `evaluate_scene` (every
+    method at default settings and the scene's texel density, the validator's bias and RMSE
+    against its cached converged Cycles reference, Cycles' time to each method's error from its
+    ladder), without the camera renders; rows in this script's format."""
+    import check_hard_light as chl  # scripts/ is this script's path
+
+    if args.no_cycles:
+        log(f"{key}: --no-cycles: the hard-light scenes need their Cycles reference, skipped")
+        return []
+    with tempfile.TemporaryDirectory(prefix=f"bench-{key}-") as tmp:
+        res = chl.evaluate_scene(key, list(args.methods), chl.cache_root(), Path(tmp),
+                                 ref_spp=args.hard_ref_spp, ref_seconds=args.hard_ref_seconds,
+                                 threads=args.threads, cameras=False)
+    for row in res["rows"]:
+        b = row["baker"]
+        if b.get("wall_s"):
+            b["rays_per_s"] = b["rays"] / b["wall_s"]
+            b["trace_rays_per_s"] = b["rays"] / b["stage_s"]["bake"] if b["stage_s"].get("bake") else None
+    return res["rows"]
+
+
 def bench_scene(key: str, args) -> list[dict]:
     """One row per method: baker, raw Embree on the same rays (path tracer), Cycles."""
+    if key in HARD:
+        return hard_scene(key, args)
     blend = scene_blend(key)
-    rows, bakes = [], []
+    rows, bakes, failed = [], [], []
     with tempfile.TemporaryDirectory(prefix=f"bench-{key}-") as tmp:
         work = Path(tmp)
         for method in args.methods:
             log(f"{ALL_SCENES[key]}: baker bake --method {method}")
-            res, bs = run_baker(blend, work, args.samples, args.threads, method)
+            try:
+                res, bs = run_baker(blend, work, args.samples, args.threads, method)
+            except Exception as e:  # a method under construction: a failed row, the others go on
+                log(f"  failed: {type(e).__name__}: {e}")
+                failed.append({"scene": ALL_SCENES[key], "method": method, "baker": {"wall_s": None},
+                               "error": f"{type(e).__name__}: {e}"[:500]})
+                continue
             row = {"scene": ALL_SCENES[key], "method": method, "baker": bs}
             log(f"  {bs['wall_s']:.1f} s, {bs['rays'] / 1e6:.1f} M rays")
             if method == "path":
@@ -528,7 +584,7 @@ def bench_scene(key: str, args) -> list[dict]:
                                       if bs["trace_rays_per_s"] else None)
             rows.append(row)
             bakes.append(res)
-        if not args.no_cycles:
+        if not args.no_cycles and bakes:
             first = bakes[0]
             for res in bakes[1:]:  # one atlas for all methods, so one Cycles reference
                 assert np.array_equal(res.atlas.uvs, first.atlas.uvs)
@@ -537,13 +593,13 @@ def bench_scene(key: str, args) -> list[dict]:
             from baker.validate import reference_bounces
 
             bounces = reference_bounces(first.manifest["settings"])  # 1024 for unbounded bakes
-            cy = run_cycles(first, blend, work / f"bake_{args.methods[0]}", bounces, pair,
+            cy = run_cycles(first, blend, work / f"bake_{rows[0]['method']}", bounces, pair,
                             args.ref_samples, args.threads)
             public = {k: v for k, v in cy.items() if k not in ("mask", "ref")}
             for row, res in zip(rows, bakes):
                 row["cycles"] = dict(public, **time_to_error(cy, res, row["baker"]["wall_s"]))
                 row["speedup"] = row["cycles"].get("speedup")
-    return rows
+    return rows + failed
 
 
 def fmt(x, spec=".2f", none="-"):
@@ -556,6 +612,9 @@ def table(rows) -> str:
             "slope", "cyc spp@b", "cyc s@b", "speedup")
     lines = []
     for r in rows:
+        if r.get("error"):
+            lines.append((r["scene"], r["method"], *["-"] * (len(head) - 3), "failed: " + r["error"][:40]))
+            continue
         b, w, c = r["baker"], r.get("raw") or {}, r.get("cycles") or {}
         cc = c.get("cycles") or []
         raw_rate = w.get("run_rays_per_s")
@@ -580,16 +639,63 @@ def table(rows) -> str:
 SCENE_LABELS = {"cornell_box": "Cornell box", "room_door_ajar": "room, door ajar",
                 "courtyard_hdri": "courtyard (HDRI)", "props_floor": "120 props",
                 "two_rooms_door": "two rooms, door", "two_rooms_window": "two rooms, window",
-                "window_room": "room, window", "uplit_room": "room, uplit"}
+                "window_room": "room, window", "uplit_room": "room, uplit",
+                "slit_2cm_area": "slit 2 cm, area lamp", "slit_5cm_point": "slit 5 cm, point lamp",
+                "slit_10cm_area": "slit 10 cm, area lamp", "corner_area": "round a corner, area lamp",
+                "corner_point": "round a corner, point lamp", "caustics_area": "glass ball + mirror, area lamp",
+                "caustics_point": "glass ball + mirror, point lamp"}
 SPEEDUP_TARGET = 10.0  # speedups at or above it are bold in the markdown table
 
 
+def hard_markdown_table(rows) -> str:
+    """Rows of the hard-light scenes (scripts/check_hard_light.py's, with ``hard``) as a markdown
+    table: time, bias, RMSE (``<`` the reference's resolution where it does not resolve it),
+    Cycles' time to that error and the speed-up (``>=``: lower bounds; ``*``: extrapolated
+    beyond Cycles' ladder), camera mean CIEDE2000, the caustic ratio and the targets met."""
+    out = ["| scene | method | baker s | bias | rel. RMSE | Cycles s to that error | speedup | camera ΔE "
+           "| caustic | targets met |", "|---|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        label = SCENE_LABELS.get(r["scene"], r["scene"])
+        if r.get("error"):
+            out.append(f"| {label} | {r['method']} | failed: {r['error'][:80].replace('|', '/')} | | | | | | | |")
+            continue
+        h = r.get("hard") or {}
+        lb = "≥ " if h.get("lower_bound") else ""
+        rmse = h.get("rmse")
+        rmse_s = "-" if rmse is None else (f"< {100 * h['rmse_resolution']:.1f} %" if h.get("lower_bound")
+                                           else f"{100 * rmse:.1f} %")
+        s = h.get("speedup")
+        speed = "-" if s is None else f"{lb}{s:.{0 if s >= 10 else 1}f}x"
+        if s is not None and s >= SPEEDUP_TARGET:
+            speed = f"**{speed}**"
+        secs = "-" if h.get("cycles_seconds") is None else \
+            f"{lb}{h['cycles_seconds']:.0f}{'*' if h.get('extrapolated') else ''}"
+        met = ", ".join(k for k, v in (h.get("meets") or {}).items() if v) or "none"
+        out.append(f"| {label} | {r['method']} | {fmt(r['baker'].get('wall_s'), '.1f')} "
+                   f"| {fmt(None if h.get('bias') is None else 100 * h['bias'], '+.1f')} % | {rmse_s} | {secs} "
+                   f"| {speed} | {fmt(h.get('delta_e'), '.2f')} | {fmt(h.get('caustic_ratio'), '.2f')} | {met} |")
+    return "\n".join(out) + "\n"
+
+
 def markdown_table(rows) -> str:
-    """The rows of a run (``--json``'s ``scenes``) as docs/benchmarks.md's markdown table."""
+    """The rows of a run (``--json``'s ``scenes``) as docs/benchmarks.md's markdown table (the
+    hard-light scenes' rows as `hard_markdown_table`, after the others)."""
+    hard = [r for r in rows if "hard" in r or (r.get("error") and r["scene"] in HARD)]
+    rest = [r for r in rows if not any(r is h for h in hard)]
+    if hard:
+        return (_markdown_table(rest) + "\n" if rest else "") + hard_markdown_table(hard)
+    return _markdown_table(rows)
+
+
+def _markdown_table(rows) -> str:
     out = ["| scene | method | baker s | rel. RMSE | Cycles s to that error | speedup "
            "| ray rate / raw embreex (tracing) |",
            "|---|---|---|---|---|---|---|"]
     for r in rows:
+        if r.get("error"):
+            out.append(f"| {SCENE_LABELS.get(r['scene'], r['scene'])} | {r['method']} | failed: "
+                       f"{r['error'][:80].replace('|', '/')} | | | | |")
+            continue
         b, c = r["baker"], r.get("cycles") or {}
         method = r["method"] + ("" if b.get("denoised", True) else " (raw)")
         rmse = (c.get("baker") or {}).get("rmse")
@@ -818,10 +924,16 @@ def main(argv=None) -> int:
         return scaling_main(argv)
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scenes", default=",".join(SCENES),
-                    help=f"comma-separated, of {', '.join(ALL_SCENES)} (default: {', '.join(SCENES)})")
+                    help=f"comma-separated, of {', '.join(ALL_SCENES)} or the groups "
+                         f"{', '.join(SCENE_GROUPS)} (hard: the hard-light scenes; default: {', '.join(SCENES)})")
     ap.add_argument("--samples", type=int, default=None, help="baker spp (default: baker's)")
     ap.add_argument("--methods", default="path,radiosity",
-                    help="baker methods, comma-separated (default path,radiosity)")
+                    help="baker methods, comma-separated, or all (every registered method but ao; "
+                         "default path,radiosity)")
+    ap.add_argument("--hard-ref-spp", type=int, default=1024,
+                    help="hard-light scenes: Cycles spp per reference seed (check_hard_light's --ref-spp)")
+    ap.add_argument("--hard-ref-seconds", type=float, default=300.0,
+                    help="hard-light scenes: Cycles seconds per reference (check_hard_light's --ref-seconds)")
     ap.add_argument("--quick", action="store_true",
                     help="small sample counts (baker 16, Cycles 4/16, reference 2 x 32)")
     ap.add_argument("--ref-samples", type=int, default=None,
@@ -829,6 +941,9 @@ def main(argv=None) -> int:
     ap.add_argument("--cycles-samples", default=None,
                     help="two Cycles spp, e.g. 16,64 (default: baker spp / 4 and baker spp)")
     ap.add_argument("--no-cycles", action="store_true", help="skip the Cycles comparison")
+    ap.add_argument("--no-warmup", action="store_true",
+                    help="no warm-up bake per method first (check_hard_light.warm_up): the first bake "
+                         "of each method then includes compiling its kernels when baker/ changed")
     ap.add_argument("--threads", type=int, default=None, help="baker and Cycles threads")
     ap.add_argument("--raw-threads", type=int, default=2, help="raw Embree threads (2)")
     ap.add_argument("--batch", type=int, default=1 << 16, help="rays per raw EmbreeScene.run")
@@ -859,13 +974,16 @@ def main(argv=None) -> int:
         print(f"on {os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.1f} (above the CPU "
               f"count: timings shared the CPUs)")
         return 0
-    keys = [k.strip() for k in args.scenes.split(",") if k.strip()]
+    keys = [g for k in args.scenes.split(",") if k.strip() for g in SCENE_GROUPS.get(k.strip(), (k.strip(),))]
     for k in keys:
         if k not in ALL_SCENES:
-            ap.error(f"unknown scene {k!r}: choose from {', '.join(ALL_SCENES)}")
+            ap.error(f"unknown scene {k!r}: choose from {', '.join(ALL_SCENES)} or {', '.join(SCENE_GROUPS)}")
+    known = bench_methods()
     args.methods = [m.strip() for m in args.methods.split(",") if m.strip()]
-    if not args.methods or any(m not in ("path", "radiosity") for m in args.methods):
-        ap.error("--methods: path and/or radiosity")
+    if args.methods == ["all"]:
+        args.methods = list(known)
+    if not args.methods or any(m not in known for m in args.methods):
+        ap.error(f"--methods: all, or some of {', '.join(known)}")
     if args.quick and args.samples is None:
         args.samples = 16
     if args.ref_samples is None:
@@ -876,6 +994,11 @@ def main(argv=None) -> int:
             ap.error("--cycles-samples takes two counts")
     import embreex
 
+    if not args.no_warmup:  # compiling the kernels (after any edit of baker/) is in no timed bake
+        import check_hard_light as chl  # scripts/ is this script's path
+
+        with tempfile.TemporaryDirectory(prefix="bench-warm-") as tmp:
+            chl.warm_up(list(args.methods), Path(tmp))
     t0 = time.perf_counter()
     load0 = os.getloadavg()
     rows = [row for k in keys for row in bench_scene(k, args)]

@@ -894,6 +894,233 @@ INSTANCE_SCENES = {
 }
 
 
+# ----------------------------------------------------------------------------- hard light (issue 17)
+# Scenes where a texel's path rarely finds the light (scripts/check_hard_light.py,
+# tests/test_hard_light.py): a room lit only through a slit beside a door, a room lit from a
+# lamp room round the corner of an L-shaped passage, a glass ball and a mirror on a floor
+# under a small light. Built from single-sided quads: every space is the inward faces of its
+# box, openings are holes joined by reveals as deep as the walls, so that each scene is closed
+# except where it says; what is not the lit room (corridor, passage, lamp room) is
+# occluder-only (``baker_bake = False``) so that the atlas holds the room alone.
+# Point lights have soft falloff off: a true sphere light, which every method models exactly.
+
+def _holed(axis: str, c: float, a0: float, a1: float, b0: float, b1: float, facing: int, hole=None):
+    """`_rect`'s rectangle with the rectangular ``hole`` (ha0, ha1, hb0, hb1) cut out: up to
+    four rectangles (left, right, below, above the hole), zero-area ones left out."""
+    if hole is None:
+        return [_rect(axis, c, a0, a1, b0, b1, facing)]
+    ha0, ha1, hb0, hb1 = hole
+    parts = [(a0, ha0, b0, b1), (ha1, a1, b0, b1), (ha0, ha1, b0, hb0), (ha0, ha1, hb1, b1)]
+    return [_rect(axis, c, *r, facing) for r in parts if r[1] - r[0] > 1e-9 and r[3] - r[2] > 1e-9]
+
+
+def _space(lo, hi, holes=None, skip=()):
+    """The six inward faces of the box [lo, hi] as quads; ``holes`` {face: hole} cuts a
+    `_holed` hole into a face, ``skip`` leaves faces out (fully open). Faces: "x0", "x1",
+    "y0", "y1", "z0", "z1" (the face at lo / hi of that axis); a hole is given in the face's
+    other two axes, in x, y, z order."""
+    holes = holes or {}
+    (x0, y0, z0), (x1, y1, z1) = lo, hi
+    spans = {"x": ((y0, y1), (z0, z1)), "y": ((x0, x1), (z0, z1)), "z": ((x0, x1), (y0, y1))}
+    out = []
+    for axis, (c0, c1) in (("x", (x0, x1)), ("y", (y0, y1)), ("z", (z0, z1))):
+        (a0, a1), (b0, b1) = spans[axis]
+        for end, c, facing in (("0", c0, +1), ("1", c1, -1)):
+            if axis + end not in skip:
+                out += _holed(axis, c, a0, a1, b0, b1, facing, holes.get(axis + end))
+    return out
+
+
+def _reveal(axis: str, c0: float, c1: float, a0: float, a1: float, b0: float, b1: float):
+    """The four inward side faces of a tunnel along ``axis`` from c0 to c1 whose cross-section
+    is [a0, a1] x [b0, b1] (the other two axes, in x, y, z order)."""
+    if axis == "x":
+        return [_rect("y", a0, c0, c1, b0, b1, +1), _rect("y", a1, c0, c1, b0, b1, -1),
+                _rect("z", b0, c0, c1, a0, a1, +1), _rect("z", b1, c0, c1, a0, a1, -1)]
+    if axis == "y":
+        return [_rect("x", a0, c0, c1, b0, b1, +1), _rect("x", a1, c0, c1, b0, b1, -1),
+                _rect("z", b0, a0, a1, c0, c1, +1), _rect("z", b1, a0, a1, c0, c1, -1)]
+    raise ValueError(axis)
+
+
+def _room_objects(bpy, quads, floor, ceiling, wall) -> None:
+    """A `_space`'s quads as three baked objects: "floor" (the lowest horizontal quads),
+    "ceiling" (the highest) and "walls" (the vertical ones)."""
+    flat = [q for q in quads if len({v[2] for v in q}) == 1]
+    lo, hi = min(q[0][2] for q in flat), max(q[0][2] for q in flat)
+    _quads(bpy, "floor", [q for q in flat if q[0][2] == lo], floor)
+    _quads(bpy, "ceiling", [q for q in flat if q[0][2] == hi], ceiling)
+    _quads(bpy, "walls", [q for q in quads if len({v[2] for v in q}) > 1], wall)
+
+
+def _lamp(bpy, kind: str, location, energy: float, size: float):
+    """A small light: ``"area"`` (square of side ``size``, facing down) or ``"point"`` (radius
+    ``size``, soft falloff off)."""
+    if kind == "area":
+        return _area_light(bpy, "Lamp", location, size, energy)
+    if kind != "point":
+        raise ValueError(kind)
+    light = bpy.data.lights.new("Lamp", "POINT")
+    light.energy = energy
+    light.shadow_soft_size = size
+    light.use_soft_falloff = False
+    ob = bpy.data.objects.new("Lamp", light)
+    ob.location = location
+    bpy.context.scene.collection.objects.link(ob)
+    return ob
+
+
+SLIT_DOOR = {"room": ((-1.5, 0.0, 0.0), (1.5, 3.0, 2.4)), "corridor": ((-1.5, -1.6, 0.0), (1.5, -0.2, 2.4)),
+             "doorway": (-0.45, 0.45, 0.0, 2.1), "slab": (-0.12, -0.08)}
+
+
+def make_slit_door(out: Path, gap: float = 0.05, lamp: str = "area") -> Path:
+    """A 3 x 3 x 2.4 m room (white walls) lit only through a door slid almost shut: the room's
+    south wall (20 cm thick) has a 0.9 x 2.1 m doorway, and a 4 cm door slab in the middle of
+    the wall's depth covers it but for a vertical slit ``gap`` metres wide at its west side
+    (``gap=0``: shut, the room sealed). Beyond is a 3 x 1.4 m corridor (occluder-only) lit by
+    ``lamp``: a 0.4 m square area light under its ceiling (150 W) or a point light of radius
+    5 cm (150 W). Baked: the room's inner faces, the doorway's reveal on the room's side of
+    the slab and the slab's room face. Black world; the camera looks from the room's far
+    corner at the door."""
+    import bpy
+
+    _empty_scene(bpy)
+    (rx0, ry0, _), (rx1, ry1, rz1) = SLIT_DOOR["room"]
+    (cx0, cy0, _), (cx1, cy1, cz1) = SLIT_DOOR["corridor"]
+    d0, d1, _, dh = SLIT_DOOR["doorway"]
+    s0, s1 = SLIT_DOOR["slab"]
+    wall = lambertian(bpy, "wall", (0.8, 0.78, 0.74))
+    floor = lambertian(bpy, "floor", (0.5, 0.4, 0.3))
+    ceiling = lambertian(bpy, "ceiling", (0.85, 0.85, 0.85))
+    door = lambertian(bpy, "door", (0.35, 0.45, 0.6))
+    corridor = lambertian(bpy, "corridor", (0.7, 0.7, 0.7))
+    e = d0 + gap if gap > 0 else d0 - 0.05  # the slab's west edge (shut: into the wall)
+    room = _space(SLIT_DOOR["room"][0], SLIT_DOOR["room"][1], holes={"y0": (d0, d1, 0.0, dh)})
+    _room_objects(bpy, room, floor, ceiling, wall)
+    _quads(bpy, "reveal", _reveal("y", s1, ry0, d0, d1, 0.0, dh), wall)
+    _quads(bpy, "door", [_rect("y", s1, max(e, d0), d1, 0.0, dh, +1)], door)
+    # occluder only: the corridor, the reveal on its side, the slab's corridor face and edge
+    hidden = _space((cx0, cy0, 0.0), (cx1, cy1, cz1), holes={"y1": (d0, d1, 0.0, dh)})
+    hidden += _reveal("y", cy1, s1, d0, d1, 0.0, dh)
+    hidden.append(_rect("y", s0, max(e, d0), d1, 0.0, dh, -1))
+    if gap > 0:
+        hidden.append(_rect("x", e, s0, s1, 0.0, dh, -1))
+    _quads(bpy, "corridor", hidden, corridor, bake=False)
+    if lamp == "area":
+        _lamp(bpy, "area", (0.6, -1.0, cz1 - 0.05), 150.0, 0.4)
+    else:
+        _lamp(bpy, "point", (0.6, -1.0, 2.0), 150.0, 0.05)
+    _colour_world(bpy, "black", (0.0, 0.0, 0.0), 0.0)
+    _camera(bpy, (rx1 - 0.3, ry1 - 0.3, 1.6), (d0, 0.0, 0.9), fov_deg=75.0, res=(320, 240))
+    return _save(bpy, out)
+
+
+CORNER_ROOMS = {"room": ((-3.0, 0.0, 0.0), (0.0, 3.4, 2.4)), "doorway": (2.2, 3.0, 0.0, 2.1),
+                "p2": ((0.2, 2.2, 0.0), (1.2, 3.0, 2.4)), "p1": ((1.2, 0.2, 0.0), (2.0, 3.0, 2.4)),
+                "lamp_room": ((0.5, -2.5, 0.0), (3.5, 0.0, 2.4))}
+
+
+def make_corner_rooms(out: Path, lamp: str = "area", closed: bool = False) -> Path:
+    """A 3 x 3.4 x 2.4 m room (baked) lit from a lamp room round a corner: its east wall's
+    doorway (0.8 x 2.1 m, 20 cm reveal) opens on a passage that runs 1 m east, turns, and runs
+    2.8 m south to the lamp room's doorway; no straight line joins the lamp and the room, so
+    its light arrives after at least one bounce in the passage. The passage and the lamp room
+    are occluder-only. ``lamp``: a 0.5 m square area light under the lamp room's ceiling (500 W)
+    or a point light of radius 5 cm (400 W) low in its west corner. ``closed``: a wall across
+    the passage (the room sealed). Black world; the camera looks from the room's south-west
+    corner at the doorway."""
+    import bpy
+
+    _empty_scene(bpy)
+    c = CORNER_ROOMS
+    (rx0, ry0, _), (rx1, ry1, rz1) = c["room"]
+    d0, d1, _, dh = c["doorway"]
+    (p2x0, _, _), (p2x1, _, _) = c["p2"]
+    (p1x0, p1y0, _), (p1x1, _, _) = c["p1"]
+    (_, _, _), (_, ly1, _) = c["lamp_room"]
+    wall = lambertian(bpy, "wall", (0.8, 0.78, 0.74))
+    floor = lambertian(bpy, "floor", (0.5, 0.4, 0.3))
+    ceiling = lambertian(bpy, "ceiling", (0.85, 0.85, 0.85))
+    passage = lambertian(bpy, "passage", (0.75, 0.75, 0.72))
+    room = _space(c["room"][0], c["room"][1], holes={"x1": (d0, d1, 0.0, dh)})
+    _room_objects(bpy, room, floor, ceiling, wall)
+    _quads(bpy, "reveal", _reveal("x", rx1, p2x0, d0, d1, 0.0, dh), wall)
+    hidden = _space(*c["p2"], holes={"x0": (d0, d1, 0.0, dh)}, skip=("x1",))
+    hidden += _space(*c["p1"], holes={"x0": (d0, d1, 0.0, rz1), "y0": (p1x0, p1x1, 0.0, dh)})
+    hidden += _reveal("y", ly1, p1y0, p1x0, p1x1, 0.0, dh)
+    hidden += _space(*c["lamp_room"], holes={"y1": (p1x0, p1x1, 0.0, dh)})
+    if closed:
+        hidden.append(_rect("x", 0.7, d0, d1, 0.0, rz1, +1))
+    _quads(bpy, "passage", hidden, passage, bake=False)
+    if lamp == "area":
+        _lamp(bpy, "area", (2.5, -1.5, 2.35), 500.0, 0.5)
+    else:
+        _lamp(bpy, "point", (0.9, -2.1, 1.0), 400.0, 0.05)
+    _colour_world(bpy, "black", (0.0, 0.0, 0.0), 0.0)
+    _camera(bpy, (rx0 + 0.3, ry0 + 0.3, 1.6), (rx1, 0.5 * (d0 + d1), 0.9), fov_deg=75.0, res=(320, 240))
+    return _save(bpy, out)
+
+
+CAUSTICS = {"floor": 1.5, "ball": ((-0.7, 0.0, 0.55), 0.25), "mirror": ((0.8, 0.0, 0.3), 0.5, 70.0),
+            "lamp": (0.0, 0.0, 2.0)}
+
+
+def make_caustics(out: Path, lamp: str = "area") -> Path:
+    """A 3 x 3 m floor (albedo 0.7) under a small light, with a glass ball (radius 0.25 m,
+    Principled Transmission 1, IOR 1.45, roughness 0, its centre 0.55 m up) that focuses the
+    light into a caustic on the floor below it, and a 0.5 m square mirror (2 cm slab, metallic
+    1, roughness 0) standing at 70 degrees from the floor, facing the lamp, which throws a
+    patch of reflected light back onto the floor between the two. ``lamp``: a 0.25 m square
+    area light (100 W) or a point light of radius 8 cm (100 W), 2 m up. Black world. Baked:
+    the floor, the ball and the mirror (whose texels Cycles' Diffuse bake leaves at 0: no
+    diffuse lobe, so the validator does not compare them)."""
+    import bpy
+
+    _empty_scene(bpy)
+    c = CAUSTICS
+    h = c["floor"]
+    floor = lambertian(bpy, "floor", (0.7, 0.7, 0.7))
+    glass = principled(bpy, "glass", Base_Color=(1.0, 1.0, 1.0), Transmission_Weight=1.0,
+                       Roughness=0.0, IOR=1.45)
+    mirror = principled(bpy, "mirror", Base_Color=(0.9, 0.9, 0.9), Metallic=1.0, Roughness=0.0)
+    _quads(bpy, "floor", [_rect("z", 0.0, -h, h, -h, h, +1)], floor)
+    (centre, radius) = c["ball"]
+    bpy.ops.mesh.primitive_uv_sphere_add(segments=48, ring_count=24, radius=radius, location=centre)
+    ball = bpy.context.active_object
+    ball.name = "ball"
+    ball.data.name = "ball"
+    ball.data.materials.append(glass)
+    bpy.ops.object.shade_smooth()
+    (mc, side, tilt) = c["mirror"]
+    m = _box(bpy, "mirror", (mc[0] - side / 2, mc[1] - side / 2, mc[2] - 0.01),
+             (mc[0] + side / 2, mc[1] + side / 2, mc[2] + 0.01), mirror)
+    m.rotation_euler = (0.0, math.radians(-tilt), 0.0)  # its top face turned towards -x, the lamp's side
+    if lamp == "area":
+        _lamp(bpy, "area", c["lamp"], 100.0, 0.25)
+    else:
+        _lamp(bpy, "point", c["lamp"], 100.0, 0.08)
+    _colour_world(bpy, "black", (0.0, 0.0, 0.0), 0.0)
+    _camera(bpy, (0.0, -2.6, 1.9), (0.0, 0.0, 0.2), fov_deg=60.0, res=(320, 240))
+    return _save(bpy, out)
+
+
+HARD_LIGHT = {
+    "slit_2cm_area": lambda out: make_slit_door(out, gap=0.02, lamp="area"),
+    "slit_5cm_point": lambda out: make_slit_door(out, gap=0.05, lamp="point"),
+    "slit_10cm_area": lambda out: make_slit_door(out, gap=0.10, lamp="area"),
+    "corner_area": lambda out: make_corner_rooms(out, lamp="area"),
+    "corner_point": lambda out: make_corner_rooms(out, lamp="point"),
+    "caustics_area": lambda out: make_caustics(out, lamp="area"),
+    "caustics_point": lambda out: make_caustics(out, lamp="point"),
+}
+# the same scenes sealed (no opening), for the leak tests
+HARD_LIGHT_CLOSED = {
+    "slit_shut": lambda out: make_slit_door(out, gap=0.0, lamp="area"),
+    "corner_closed": lambda out: make_corner_rooms(out, lamp="area", closed=True),
+}
+
+
 SCENES = {
     "cornell_box": make_cornell_box,
     "room_door_ajar": make_room_door_ajar,
