@@ -15,6 +15,7 @@ import time
 from abc import ABC, abstractmethod
 from contextlib import contextmanager
 from dataclasses import dataclass, field
+from functools import partial
 from typing import Callable, Iterator
 
 
@@ -173,3 +174,19 @@ def atlas_image(tx, values, rings: int = 0):
     from .post import texel_image
 
     return texel_image(tx.pixel[tx.valid], values, tx.width, tx.height, rings)
+
+
+def film_atlas(tx, film, rings: int) -> AtlasResult:
+    """One atlas of a film with no direct / indirect split (light tracing, bdpt): its mean
+    (gutters dilated ``rings``) and variance as images, denoised as one part by the lightmap
+    filter (`denoise.denoise_atlas`)."""
+    image = atlas_image(tx, film.mean(), rings)
+    variance = atlas_image(tx, film.variance_of_mean())
+    return AtlasResult(image=image, variance=variance, film=film,
+                       denoise=partial(_denoise_one_part, tx, image, variance, rings))
+
+
+def _denoise_one_part(tx, image, variance, rings: int):
+    from .denoise import denoise_atlas
+
+    return denoise_atlas(image, tx.valid_mask(), variance, rings)

@@ -77,7 +77,6 @@ progress goes to stderr; the table is printed last.
 from __future__ import annotations
 
 import argparse
-import contextlib
 import json
 import os
 import sys
@@ -89,6 +88,7 @@ from pathlib import Path
 
 import numpy as np
 
+from baker.blender.extract import quiet_stdout
 from baker.color import LUMA
 
 REPO = Path(__file__).resolve().parents[1]
@@ -117,21 +117,6 @@ def bench_methods() -> tuple[str, ...]:
 def log(msg: str) -> None:
     print(f"[bench {time.strftime('%H:%M:%S')}] {msg}", file=sys.stderr, flush=True)
 
-
-@contextlib.contextmanager
-def quiet_stdout():
-    """Send C-level stdout (Cycles' Fra: lines, Blender's Info) to /dev/null."""
-    sys.stdout.flush()
-    saved = os.dup(1)
-    devnull = os.open(os.devnull, os.O_WRONLY)
-    try:
-        os.dup2(devnull, 1)
-        yield
-    finally:
-        sys.stdout.flush()
-        os.dup2(saved, 1)
-        os.close(saved)
-        os.close(devnull)
 
 
 # ----------------------------------------------------------------------------- instrumentation

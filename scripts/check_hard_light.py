@@ -64,7 +64,6 @@ every core; on a shared machine the load average is printed with the table.
 from __future__ import annotations
 
 import argparse
-import contextlib
 import hashlib
 import json
 import math
@@ -76,6 +75,8 @@ from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
+
+from baker.blender.extract import quiet_stdout
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(Path(__file__).resolve().parent))  # make_blend_files, when imported
@@ -94,20 +95,6 @@ LABELS = {"slit_2cm_area": "slit 2 cm, area lamp", "slit_5cm_point": "slit 5 cm,
 def log(msg: str) -> None:
     print(f"[hard-light {time.strftime('%H:%M:%S')}] {msg}", file=sys.stderr, flush=True)
 
-
-@contextlib.contextmanager
-def quiet_stdout():
-    """C-level stdout (Cycles' and Blender's chatter) to /dev/null."""
-    sys.stdout.flush()
-    saved, devnull = os.dup(1), os.open(os.devnull, os.O_WRONLY)
-    try:
-        os.dup2(devnull, 1)
-        yield
-    finally:
-        sys.stdout.flush()
-        os.dup2(saved, 1)
-        os.close(saved)
-        os.close(devnull)
 
 
 def methods() -> list[str]:

@@ -11,9 +11,7 @@ spread (as light tracing's). The same seed gives the same bytes whatever ``--thr
 
 from __future__ import annotations
 
-from functools import partial
-
-from ..stages import AtlasResult, Context, Integrated, Integrator, atlas_image
+from ..stages import Context, Integrated, Integrator, film_atlas
 
 
 class BDPTBake(Integrator):
@@ -35,20 +33,8 @@ class BDPTBake(Integrator):
         est = BDPT(ctx.scene, ctx.accel, ctx.lights, ctx.env, ctx.atlas, ctx.texel_sets, settings)
         rays0 = ctx.accel.rays_traced
         films = est.render(cancel=stages.cancel, tick=stages.tick)
-        atlases = []
-        for tx, film in zip(ctx.texel_sets, films):
-            image = atlas_image(tx, film.mean(), cfg.dilate)
-            variance = atlas_image(tx, film.variance_of_mean())
-            atlases.append(AtlasResult(image=image, variance=variance, film=film,
-                                       denoise=partial(_denoise, tx, image, variance, cfg.dilate)))
+        atlases = [film_atlas(tx, film, cfg.dilate) for tx, film in zip(ctx.texel_sets, films)]
         texels = sum(int(tx.valid.sum()) for tx in ctx.texel_sets)
         return Integrated(atlases, rays=ctx.accel.rays_traced - rays0,
                           stats={"light_subpaths": int(cfg.samples) * texels,
                                  "bdpt_batches": min(BATCHES, int(cfg.samples)), "mis": "power heuristic"})
-
-
-def _denoise(tx, image, variance, rings):
-    """The bidirectional atlas through the lightmap filter (one part: no direct / indirect split)."""
-    from ..denoise import denoise_atlas
-
-    return denoise_atlas(image, tx.valid_mask(), variance, rings)

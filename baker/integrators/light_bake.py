@@ -12,11 +12,10 @@ seed, batch and chunk; Embree's hits do not depend on the threads).
 
 from __future__ import annotations
 
-from functools import partial
 
 import numpy as np
 
-from ..stages import AtlasResult, Context, Integrated, Integrator, atlas_image
+from ..stages import Context, Integrated, Integrator, film_atlas
 
 BATCHES = 16  # independent photon batches: the film's samples per texel
 CHUNK = 1 << 16  # photons traced together
@@ -118,12 +117,7 @@ class LightBake(Integrator):
                                             cancel=stages.cancel, tick=tick)
         films = texel_films(sums, per, regions, ctx.texel_sets)
         pathed = path_point_texels(ctx, regions, films)
-        atlases = []
-        for tx, film in zip(ctx.texel_sets, films):
-            image = atlas_image(tx, film.mean(), cfg.dilate)
-            variance = atlas_image(tx, film.variance_of_mean())
-            atlases.append(AtlasResult(image=image, variance=variance, film=film,
-                                       denoise=partial(_denoise, tx, image, variance, cfg.dilate)))
+        atlases = [film_atlas(tx, film, cfg.dilate) for tx, film in zip(ctx.texel_sets, films)]
         return Integrated(atlases, rays=ctx.accel.rays_traced - rays0,
                           stats={"photons": photons, "photon_batches": BATCHES, "path_traced_texels": pathed})
 
@@ -154,10 +148,3 @@ def path_point_texels(ctx: Context, regions, films, samples: int | None = None) 
         film.sum[sub], film.sum_sq[sub], film.count[sub] = f.sum, f.sum_sq, f.count
         count += int(sub.size)
     return count
-
-
-def _denoise(tx, image, variance, rings):
-    """The light-traced atlas through the lightmap filter (one part: no direct / indirect split)."""
-    from ..denoise import denoise_atlas
-
-    return denoise_atlas(image, tx.valid_mask(), variance, rings)
