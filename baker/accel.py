@@ -150,6 +150,23 @@ class Accel:
         eps = self.epsilon(points)
         return (points + geo_normals * (side * eps)[:, None]).astype(np.float32)
 
+    def visible(self, points: np.ndarray, geo_normals: np.ndarray, dirs: np.ndarray, dist: np.ndarray) -> np.ndarray:
+        """(N,) bool: nothing blocks the shadow segment from points (N,3) on their surfaces
+        (geometric normals (N,3)) along unit dirs (N,3) over dist (N,) (inf: to infinity).
+        A finite segment is aimed from the offset origin at its end point itself (at grazing
+        angles the offset alone would move where the ray meets the emitter's plane by offset
+        / sin(angle)) and stops a few offsets short of it."""
+        p = np.asarray(points)  # its own dtype: the origins round as the callers' did
+        org = self.offset_origins(p, geo_normals, dirs).astype(np.float64)
+        finite = np.isfinite(dist)
+        target = p + dirs * np.where(finite, dist, 0.0)[:, None]
+        seg = target - org
+        seg_len = np.linalg.norm(seg, axis=1)
+        w = np.where(finite[:, None], seg / np.maximum(seg_len, 1e-30)[:, None], dirs)
+        eps = self.epsilon(p).astype(np.float64)
+        tmax = np.where(finite, seg_len * (1 - 1e-5) - 4 * eps, 1e30)
+        return ~self.occluded(org, w, np.maximum(tmax, 0).astype(np.float32)) & (tmax > 0)
+
     def close(self):
         if self._pool is not None:
             self._pool.shutdown(wait=False)

@@ -771,16 +771,8 @@ class BDPT:
 
     def _shadow(self, p, ng, wi, dist):
         """(M,) bool: the light at distance dist (inf: a direction) along wi is visible from p."""
-        finite = np.isfinite(dist)
-        org = self.accel.offset_origins(p, ng, wi).astype(np.float64)
-        target = p + wi * np.where(finite, dist, 0.0)[:, None]
-        seg = target - org
-        seg_len = np.linalg.norm(seg, axis=1)
-        w = np.where(finite[:, None], seg / np.maximum(seg_len, 1e-30)[:, None], wi)
-        eps = self.accel.epsilon(p).astype(np.float64)
-        tmax = np.where(finite, seg_len * (1 - 1e-5) - 4 * eps, 1e30)
         self.rays += len(p)
-        return ~self.accel.occluded(org, w, np.maximum(tmax, 0).astype(np.float32)) & (tmax > 0)
+        return self.accel.visible(p, ng, wi, dist)
 
     def hits(self, T, escapes, out):
         """s = 0: texel subpaths that hit an emissive triangle or escaped to the world."""

@@ -117,20 +117,8 @@ class PathIntegrator:
 
     def _visible(self, pts: SurfacePoints, ok: np.ndarray, wi: np.ndarray, dist: np.ndarray) -> np.ndarray:
         """Shadow rays from pts[ok] along wi (len(ok),3) over dist (inf: to infinity)."""
-        p = pts.position[ok]
-        org = self.accel.offset_origins(p, pts.geo_normal[ok], wi).astype(np.float64)
-        finite = np.isfinite(dist)
-        # aim from the offset origin at the light point itself: at grazing angles the offset
-        # alone would move where the ray meets the emitter's plane by offset / sin(angle)
-        target = p + wi * np.where(finite, dist, 0.0)[:, None]
-        seg = target - org
-        seg_len = np.linalg.norm(seg, axis=1)
-        wi = np.where(finite[:, None], seg / np.maximum(seg_len, 1e-30)[:, None], wi)
-        eps = self.accel.epsilon(p).astype(np.float64)
-        tmax = np.where(finite, seg_len * (1 - 1e-5) - 4 * eps, 1e30)
-        blocked = self.accel.occluded(org, wi, np.maximum(tmax, 0).astype(np.float32))
         self._count(len(ok))
-        return ~blocked & (tmax > 0)
+        return self.accel.visible(pts.position[ok], pts.geo_normal[ok], wi, dist)
 
     def direct(self, pts: SurfacePoints, u: np.ndarray, every_light: int = 0,
                sh_out: np.ndarray | None = None) -> np.ndarray:
